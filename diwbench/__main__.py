@@ -1,0 +1,3 @@
+from diwbench.cli import main
+
+raise SystemExit(main())
