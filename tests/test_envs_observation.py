@@ -82,7 +82,8 @@ def test_path_along_travel_is_horizontal_through_centre(along, heading):
 def test_path_across_travel_is_vertical():
     # Heading +y, path along bed x: it crosses the direction of travel, so it is a column.
     path = line_image(9.0, "x")
-    out = np.asarray(view(ZEROS, ZEROS, path, jnp.array([9.0, 9.0]), jnp.float32(np.pi / 2)))[..., 2]
+    out = view(ZEROS, ZEROS, path, jnp.array([9.0, 9.0]), jnp.float32(np.pi / 2))
+    out = np.asarray(out)[..., 2]
     rows = np.r_[0:LO, HI:P]
     cols = np.arange(P)[None, :]
     centroid = (out[rows] * cols).sum(1) / out[rows].sum(1)
@@ -180,6 +181,11 @@ def test_height_channel_scaled_or_thresholded():
     assert np.all(binary[left_cols] == 1.0) and np.all(binary[right_cols] == 0.0)
     clipped = np.asarray(view(heights, ZEROS, ZEROS, xy, jnp.float32(0.0), scale=0.1))[..., 0]
     assert np.all(clipped[left_cols] == 1.0)
+    # A traced, per-env threshold (vmapped) gives the same as the static one.
+    per_env = jax.vmap(lambda thr: insitu_view(heights, ZEROS, ZEROS, xy, 0.0, bed_size_mm=L,
+                                               height_threshold_mm=thr))(jnp.array([0.1, 0.5]))
+    np.testing.assert_array_equal(per_env[0, ..., 0], binary)
+    assert np.all(per_env[1, ..., 0] == 0.0)
 
 
 def test_jit_and_vmap_match_unbatched():
@@ -216,6 +222,7 @@ def test_view_offsets():
         (dict(bed_size_mm=-1.0), None, "bed_size_mm"),
         (dict(mask_fraction=1.5), None, "mask_fraction"),
         (dict(height_scale_mm=0.0), None, "height_scale_mm"),
+        (dict(height_threshold_mm=np.zeros(2)), None, "height_threshold_mm"),
         ({}, (ZEROS, np.zeros((R, R + 1), np.float32), ZEROS), "target"),
         ({}, (ZEROS, ZEROS, np.zeros((64, 64), np.float32)), "same shape"),
         ({}, (np.zeros((R,), np.float32), ZEROS, ZEROS), "heightmap"),

@@ -111,7 +111,8 @@ def test_dense_reward_sign():
     outside[50, 50] = 0.3  # off the target
     s0 = outline_score(coverage(h0, 0.1), T, PA)
     assert float(dense_reward(s0, outline_score(coverage(inside, 0.1), T, PA))) == pytest.approx(PA)
-    assert float(dense_reward(s0, outline_score(coverage(outside, 0.1), T, PA))) == pytest.approx(-PA)
+    s_out = outline_score(coverage(outside, 0.1), T, PA)
+    assert float(dense_reward(s0, s_out)) == pytest.approx(-PA)
 
 
 @pytest.mark.parametrize("k", [1, 2, 5])

@@ -83,7 +83,8 @@ def view_offsets_mm(view_mm: float, pixels: int) -> tuple[np.ndarray, np.ndarray
 
 
 def _check_images(heightmap, target, path) -> int:
-    shapes = {"heightmap": jnp.shape(heightmap), "target": jnp.shape(target), "path": jnp.shape(path)}
+    shapes = {name: jnp.shape(image) for name, image in
+              (("heightmap", heightmap), ("target", target), ("path", path))}
     for name, shape in shapes.items():
         if len(shape) != 2 or shape[0] != shape[1] or shape[0] < 1:
             raise ValueError(f"{name} must be a square 2-D (R, R) bed image, got shape {shape}")
@@ -103,7 +104,7 @@ def insitu_view(
     view_mm: float = 3.5,
     pixels: int = 84,
     mask_fraction: float = 1.0 / 7.0,
-    height_threshold_mm: float | None = None,
+    height_threshold_mm: float | jax.Array | None = None,
     height_scale_mm: float = DEFAULT_HEIGHT_SCALE_MM,
 ) -> jax.Array:
     """The in-situ view of the bed around the nozzle, float32 (pixels, pixels, 3).
@@ -118,8 +119,9 @@ def insitu_view(
       view_mm: side of the viewed square, mm (static).
       pixels: view side in pixels (static).
       mask_fraction: side of the masked central square as a fraction of the view (static).
-      height_threshold_mm: if given, the height channel is (sampled height > threshold) as 0/1
-        (outline task); else clip(sampled height / height_scale_mm, 0, 1).
+      height_threshold_mm: if given (a number or scalar array, may be traced), the height
+        channel is (sampled height > threshold) as 0/1 (outline task); else
+        clip(sampled height / height_scale_mm, 0, 1).
       height_scale_mm: height (mm) that maps to 1.0 when not thresholding (static).
 
     Channels: [height, target, path]. Each is the bed image bilinearly interpolated at the
@@ -130,9 +132,11 @@ def insitu_view(
     bed_size_mm = _positive_number("bed_size_mm", bed_size_mm)
     height_scale_mm = _positive_number("height_scale_mm", height_scale_mm)
     if height_threshold_mm is not None and (
-        isinstance(height_threshold_mm, bool) or not isinstance(height_threshold_mm, numbers.Real)
+        isinstance(height_threshold_mm, bool) or jnp.ndim(height_threshold_mm) != 0
     ):
-        raise ValueError(f"height_threshold_mm must be None or a number, got {height_threshold_mm!r}")
+        raise ValueError(
+            f"height_threshold_mm must be None or a scalar, got {height_threshold_mm!r}"
+        )
     if jnp.shape(nozzle_xy) != (2,):
         raise ValueError(f"nozzle_xy must have shape (2,), got {jnp.shape(nozzle_xy)}")
     if jnp.shape(heading_rad) != ():

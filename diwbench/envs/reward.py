@@ -40,7 +40,8 @@ def _check_positive(name: str, value) -> None:
 def pixel_area_mm2(bed_size_mm: float, resolution: int) -> float:
     """Area (mm^2) of one bed pixel: (bed_size_mm / resolution)^2."""
     _check_positive("bed_size_mm", bed_size_mm)
-    if isinstance(resolution, bool) or not isinstance(resolution, numbers.Integral) or resolution < 1:
+    if (isinstance(resolution, bool) or not isinstance(resolution, numbers.Integral)
+            or resolution < 1):
         raise ValueError(f"resolution must be an integer >= 1, got {resolution!r}")
     return (float(bed_size_mm) / int(resolution)) ** 2
 
@@ -82,7 +83,8 @@ def infill_score(
 
     std_weight is in mm^2 per mm, so the score stays in mm^2.
     """
-    return outline_score(C, T, pixel_area) - jnp.float32(std_weight) * height_std_mm(heightmap, C, T)
+    std = height_std_mm(heightmap, C, T)
+    return outline_score(C, T, pixel_area) - jnp.float32(std_weight) * std
 
 
 def dense_reward(prev_score: jax.Array, new_score: jax.Array) -> jax.Array:
