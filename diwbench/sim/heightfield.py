@@ -1,0 +1,105 @@
+"""The settled deposit as a heightfield over the bed: sampling, baking particles into it, and
+thin-film spreading.
+
+Grid: (n, n) float32 heights (mm) indexed [iy, ix]; cell (iy, ix) is centred at
+((ix + 0.5) c, (iy + 0.5) c) with c = bed_size / n. Volume = sum(h) * c^2 (mm^3).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+
+from diwbench.sim.config import SimConfig
+
+
+def sample(heightfield: jnp.ndarray, xy: jnp.ndarray, cell_mm: float) -> jnp.ndarray:
+    """Bilinear height (mm) at points xy (..., 2) mm; clamped to the edge cells outside."""
+    n = heightfield.shape[0]
+    g = xy / cell_mm - 0.5
+    g = jnp.clip(g, 0.0, n - 1.0)
+    i0 = jnp.clip(jnp.floor(g).astype(jnp.int32), 0, n - 2)
+    f = g - i0
+    ix, iy = i0[..., 0], i0[..., 1]
+    fx, fy = f[..., 0], f[..., 1]
+    h00 = heightfield[iy, ix]
+    h01 = heightfield[iy, ix + 1]
+    h10 = heightfield[iy + 1, ix]
+    h11 = heightfield[iy + 1, ix + 1]
+    return (h00 * (1 - fx) + h01 * fx) * (1 - fy) + (h10 * (1 - fx) + h11 * fx) * fy
+
+
+def splat_radius_cells(config: SimConfig) -> int:
+    """Half-width (cells) of the stencil a baked particle spreads its volume over."""
+    return max(1, int(math.ceil(config.spacing_mm / config.cell_mm)))
+
+
+def splat(heightfield: jnp.ndarray, xy: jnp.ndarray, weight: jnp.ndarray, config: SimConfig):
+    """Add `weight` particle volumes at each point xy (K, 2) mm as a separable tent of half-width
+    s = 2r (a column of the particle's own height s). Weights inside the bed are normalised to
+    sum to 1, so each particle adds exactly weight * s^3 mm^3 (volume is conserved at edges).
+    """
+    n = heightfield.shape[0]
+    c = config.cell_mm
+    m = splat_radius_cells(config)
+    offs = jnp.arange(-m, m + 1, dtype=jnp.int32)
+    centre = jnp.floor(xy / c).astype(jnp.int32)  # (K, 2)
+    ix = centre[:, 0:1] + offs[None, :]  # (K, S)
+    iy = centre[:, 1:2] + offs[None, :]
+    wx = jnp.maximum(0.0, 1.0 - jnp.abs((ix + 0.5) * c - xy[:, 0:1]) / config.spacing_mm)
+    wy = jnp.maximum(0.0, 1.0 - jnp.abs((iy + 0.5) * c - xy[:, 1:2]) / config.spacing_mm)
+    wx = jnp.where((ix >= 0) & (ix < n), wx, 0.0)
+    wy = jnp.where((iy >= 0) & (iy < n), wy, 0.0)
+    w2 = wy[:, :, None] * wx[:, None, :]  # (K, S, S)
+    w2 = w2 / jnp.maximum(jnp.sum(w2, axis=(1, 2), keepdims=True), 1e-12)
+    dh = w2 * (weight * config.particle_volume_mm3 / (c * c))[:, None, None]
+    iyy = jnp.broadcast_to(jnp.clip(iy, 0, n - 1)[:, :, None], dh.shape)
+    ixx = jnp.broadcast_to(jnp.clip(ix, 0, n - 1)[:, None, :], dh.shape)
+    return heightfield.at[iyy.ravel(), ixx.ravel()].add(dh.ravel())
+
+
+def spread(heightfield: jnp.ndarray, dt: jnp.ndarray, config: SimConfig) -> jnp.ndarray:
+    """Advance the film by dt (s): `spread_iterations` explicit steps of the gravity-driven
+    thin-film (lubrication) equation with a Bingham yield stress,
+
+        dh/dt = div( h^3 / (3 mu) * rho g grad h * max(0, 1 - tau_y / (rho g h |grad h|)) ),
+
+    in flux form with zero flux through the bed's edges, so volume is conserved exactly (up to
+    rounding). Each face's diffusivity is capped at c^2 / (4 dt_iter), the explicit stability
+    limit, which also keeps h >= 0; the cap binds only for tall, runny films (see docs).
+    """
+    mat = config.material
+    c = config.cell_mm
+    rho_g = mat.density_g_mm3 * config.gravity_mm_s2
+    iters = config.spread_iterations
+    if iters == 0:
+        return heightfield
+    dti = dt / iters
+    d_cap = 0.9 * c * c / (4.0 * jnp.maximum(dti, 1e-12))
+
+    def face_flux(h_a, h_b):
+        # flux from a to b across their shared face, volume per unit length per s (mm^2/s)
+        hf = 0.5 * (h_a + h_b)
+        grad = (h_b - h_a) / c
+        diff = jnp.minimum(rho_g * hf**3 / (3.0 * mat.viscosity_pa_s), d_cap)
+        tau = rho_g * hf * jnp.abs(grad)
+        yield_factor = jnp.maximum(0.0, 1.0 - mat.yield_stress_pa / jnp.maximum(tau, 1e-20))
+        return -diff * grad * yield_factor
+
+    def one(h, _):
+        fx = face_flux(h[:, :-1], h[:, 1:])  # (n, n-1), from ix to ix+1
+        fy = face_flux(h[:-1, :], h[1:, :])  # (n-1, n), from iy to iy+1
+        div = jnp.zeros_like(h)
+        div = div.at[:, :-1].add(fx).at[:, 1:].add(-fx)
+        div = div.at[:-1, :].add(fy).at[1:, :].add(-fy)
+        return jnp.maximum(h - dti * div / c, 0.0), None
+
+    out, _ = jax.lax.scan(one, heightfield, None, length=iters)
+    return out
+
+
+def volume(heightfield: jnp.ndarray, config: SimConfig) -> jnp.ndarray:
+    """Heightfield volume (mm^3)."""
+    return jnp.sum(heightfield) * config.cell_mm**2

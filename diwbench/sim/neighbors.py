@@ -1,0 +1,79 @@
+"""Neighbour search for the particle phase: a uniform grid of cells of the kernel radius H,
+found by sorting particles by cell key. Cost grows as P log P (the sort) plus P * 9 * L.
+
+Why our own: JAX has no cell list in its standard tools (jax-md's is not a dependency we want
+for one function); this one is static-shaped, vmap-able and reads only sorted keys.
+
+For each particle the candidates are the particles of its 27 surrounding cells, read as 9 rows
+of 3 consecutive cells (x is the fastest key axis, so each row is one contiguous run of the
+sorted order), each row truncated to `neighbors_per_row` entries. Candidates are not filtered
+by distance here: the PBF kernels mask r >= H themselves, every iteration, on moved positions.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from diwbench.sim.config import SimConfig
+
+_ROW_OFFSETS = jnp.array([(dy, dz) for dz in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=jnp.int32)
+_INACTIVE_KEY = jnp.iinfo(jnp.int32).max
+
+
+def cell_keys(positions: jnp.ndarray, active: jnp.ndarray, config: SimConfig):
+    """Integer cell coordinates (P, 3) (with one ghost cell each side) and linear keys (P,)."""
+    nx, ny, nz = config.grid_shape
+    h = config.kernel_radius_mm
+    c = jnp.floor(positions / h).astype(jnp.int32) + 1
+    c = jnp.clip(c, 1, jnp.array([nx - 2, ny - 2, nz - 2], dtype=jnp.int32))
+    key = c[:, 0] + nx * (c[:, 1] + ny * c[:, 2])
+    key = jnp.where(active, key, _INACTIVE_KEY)
+    return c, key
+
+
+def grid_candidates(positions: jnp.ndarray, active: jnp.ndarray, config: SimConfig):
+    """Candidate neighbour indices of every particle.
+
+    positions: (P, 3) mm; active: (P,) bool.
+    Returns (candidates (P, 9*L) int32, with P marking an empty slot; overflow () int32: the
+    largest number of particles a row held beyond L, 0 when nothing was dropped).
+    """
+    p = positions.shape[0]
+    nx, ny, _ = config.grid_shape
+    lim = config.neighbors_per_row
+    cells, key = cell_keys(positions, active, config)
+    order = jnp.argsort(key)
+    sorted_key = key[order]
+    # First key of each row (x - 1, y + dy, z + dz) and one past its last (x + 1, ...).
+    lo = (cells[:, None, 0] - 1) + nx * ((cells[:, None, 1] + _ROW_OFFSETS[None, :, 0])
+                                         + ny * (cells[:, None, 2] + _ROW_OFFSETS[None, :, 1]))
+    start = jnp.searchsorted(sorted_key, lo, side="left").astype(jnp.int32)
+    end = jnp.searchsorted(sorted_key, lo + 3, side="left").astype(jnp.int32)
+    slot = start[..., None] + jnp.arange(lim, dtype=jnp.int32)  # (P, 9, L)
+    ok = (slot < end[..., None]) & active[:, None, None]
+    cand = jnp.where(ok, order[jnp.minimum(slot, p - 1)], p)
+    overflow = jnp.max(jnp.where(active[:, None], end - start - lim, 0))
+    return cand.reshape(p, 9 * lim).astype(jnp.int32), jnp.maximum(overflow, 0)
+
+
+def dense_candidates(positions: jnp.ndarray, active: jnp.ndarray, radius: float):
+    """Reference O(P^2) search (tests only): (P, P) bool, True where j != i are both active and
+    |x_i - x_j| < radius."""
+    d2 = jnp.sum((positions[:, None, :] - positions[None, :, :]) ** 2, axis=-1)
+    p = positions.shape[0]
+    both = active[:, None] & active[None, :] & ~jnp.eye(p, dtype=bool)
+    return both & (d2 < radius * radius)
+
+
+def pairs_within(positions, candidates, active, radius):
+    """(P, P) bool adjacency from grid candidates, masked to |x_i - x_j| < radius (tests)."""
+    p = positions.shape[0]
+    padded = jnp.concatenate([positions, jnp.full((1, 3), 1e9, positions.dtype)])
+    d2 = jnp.sum((positions[:, None, :] - padded[candidates]) ** 2, axis=-1)
+    hit = (d2 < radius * radius) & (candidates != jnp.arange(p)[:, None]) & (candidates < p)
+    adj = jnp.zeros((p, p + 1), bool).at[jnp.arange(p)[:, None], candidates].max(hit)
+    return adj[:, :p] & active[:, None] & active[None, :]
+
+
+grid_candidates_jit = jax.jit(grid_candidates, static_argnums=2)

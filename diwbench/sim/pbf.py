@@ -1,0 +1,93 @@
+"""Position-based fluids (Macklin & Mueller 2013): the density projection of the particle phase.
+
+Kernels in units of the kernel radius H (q = r / H): poly6 for density, the spiky gradient for
+the constraint gradients, with the rest density rho0 taken from a cubic lattice of the particle
+spacing s, so C_i = rho_i / rho0 - 1 is dimensionless and 0 for particles packed at spacing s.
+The constraint is one-sided below -cohesion (C_i = max(C_i, -cohesion)): free surfaces are not
+pulled together, compressed regions are pushed apart.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from diwbench.sim import collision
+from diwbench.sim.config import SimConfig
+
+_POLY6 = 315.0 / (64.0 * math.pi)
+_SPIKY_GRAD = 45.0 / math.pi
+
+
+def poly6(q2):
+    """Poly6 kernel times H^3 as a function of q^2 = (r/H)^2."""
+    return _POLY6 * jnp.maximum(1.0 - q2, 0.0) ** 3
+
+
+def rest_density(config: SimConfig) -> float:
+    """Kernel-sum density (times H^3, unit mass) of a cubic lattice of spacing s, self included."""
+    n = int(math.ceil(config.kernel_factor)) + 1
+    g = np.arange(-n, n + 1) * (config.spacing_mm / config.kernel_radius_mm)
+    q2 = g[:, None, None] ** 2 + g[None, :, None] ** 2 + g[None, None, :] ** 2
+    return float(np.sum(_POLY6 * np.maximum(1.0 - q2, 0.0) ** 3))
+
+
+def _pair_geometry(x, candidates, config: SimConfig):
+    """Offsets to candidates in units of H, their q^2, and the valid-pair mask. x: (P, 3)."""
+    h = config.kernel_radius_mm
+    p = x.shape[0]
+    padded = jnp.concatenate([x, jnp.full((1, 3), -1e6, x.dtype)])
+    d = (x[:, None, :] - padded[candidates]) / h  # (P, M, 3)
+    q2 = jnp.sum(d * d, axis=-1)
+    valid = (q2 < 1.0) & (candidates != jnp.arange(p)[:, None])
+    return d, q2, valid
+
+
+def density(x, candidates, config: SimConfig):
+    """Normalised density rho_i / rho0 (P,) from the candidate lists."""
+    _, q2, valid = _pair_geometry(x, candidates, config)
+    rho = poly6(0.0) + jnp.sum(jnp.where(valid, poly6(q2), 0.0), axis=1)
+    return rho / rest_density(config)
+
+
+def project_density(x, active, candidates, tip, heightfield, config: SimConfig):
+    """`pbf_iterations` Jacobi iterations of the density constraint, each followed by the
+    surface and nozzle constraints. x: (P, 3) mm predicted positions; returns the new x."""
+    h = config.kernel_radius_mm
+    rho0 = rest_density(config)
+    eps = config.relaxation
+    p = x.shape[0]
+
+    def iteration(x, _):
+        d, q2, valid = _pair_geometry(x, candidates, config)
+        q = jnp.sqrt(q2 + 1e-12)
+        rho = (poly6(0.0) + jnp.sum(jnp.where(valid, poly6(q2), 0.0), axis=1)) / rho0
+        c = jnp.maximum(rho - 1.0, -config.cohesion)
+        # grad_j C_i in units of 1/H: -(1/rho0) * spiky'(q) * d/|d|
+        gmag = jnp.where(valid, _SPIKY_GRAD * (1.0 - q) ** 2 / rho0, 0.0)
+        grad = -gmag[..., None] * d / q[..., None]  # (P, M, 3), d C_i / d x_i contribution
+        sum_sq = jnp.sum(jnp.sum(grad, axis=1) ** 2, axis=-1) + jnp.sum(gmag * gmag, axis=1)
+        lam = jnp.where(active, -c / (sum_sq + eps), 0.0)
+        lam_pad = jnp.concatenate([lam, jnp.zeros((1,), lam.dtype)])
+        lam_j = lam_pad[candidates]
+        dx = jnp.sum((lam[:, None] + lam_j)[..., None] * grad, axis=1) * h  # mm
+        x = jnp.where(active[:, None], x + dx, x)
+        x_new, _ = collision.project_surface(x, heightfield, config)
+        x_new = collision.project_nozzle(x_new, tip, config)
+        return jnp.where(active[:, None], x_new, x), None
+
+    x, _ = jax.lax.scan(iteration, x, None, length=config.pbf_iterations)
+    del p
+    return x
+
+
+def xsph(v, x, active, candidates, config: SimConfig):
+    """XSPH velocity smoothing v_i += c sum_j (v_j - v_i) W_ij / rho0 (the ink's viscosity)."""
+    _, q2, valid = _pair_geometry(x, candidates, config)
+    w = jnp.where(valid, poly6(q2), 0.0) / rest_density(config)
+    v_pad = jnp.concatenate([v, jnp.zeros((1, 3), v.dtype)])
+    dv = jnp.sum(w[..., None] * (v_pad[candidates] - v[:, None, :]), axis=1)
+    return jnp.where(active[:, None], v + config.material.xsph * dv, v)

@@ -1,0 +1,220 @@
+"""The deposition simulator: `Simulator(config)` with pure `init`, `substep`, `move` and `dwell`.
+
+One substep:
+  1. bake settled (or old) particles into the heightfield;
+  2. spread the heightfield (thin-film law of the material);
+  3. emit new particles at the nozzle tip;
+  4. `mjx.step`: gravity and the ink's drag move the particles (and the mocap nozzle);
+  5. neighbour grid, PBF density projection with plate/deposit/nozzle constraints, friction;
+  6. velocities from the position change, XSPH smoothing.
+Every function is pure, jit- and vmap-able; vmap over states (and commands) for a batch.
+
+Substeps under vmap: every move takes `config.substeps` substeps and each env's dt is its own
+move's duration / substeps (moves of 0.315 mm last 0.16 s to 1.6 s). The gantry's position
+within a move is closed-form, so the nozzle path is exact for any dt; docs/architecture.md and
+tests/test_sim_substeps.py give the error against a fine fixed-dt reference.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from mujoco import mjx
+
+from diwbench.sim import collision, emitter, gantry, heightfield as hf, neighbors, pbf
+from diwbench.sim.config import SimConfig
+from diwbench.sim.nozzle import nozzle_sdf
+from diwbench.sim.scene import PARK_Z_MM, build_model
+from diwbench.sim.state import SimState
+
+
+class Simulator:
+    """A batched-by-vmap DIW deposition simulator on MuJoCo MJX.
+
+    Args:
+      config: a `SimConfig`; keyword overrides are applied with `config.replace(**overrides)`.
+    """
+
+    def __init__(self, config: SimConfig | None = None, **overrides):
+        config = (config or SimConfig()).replace(**overrides) if overrides else (config or SimConfig())
+        self.config = config.validate()
+        self.mj_model: mujoco.MjModel = build_model(self.config)
+        self.mjx_model = mjx.put_model(self.mj_model)
+        self._park = jnp.array([0.5 * config.bed_size_mm, 0.5 * config.bed_size_mm, PARK_Z_MM])
+
+    # ---- construction ------------------------------------------------------------------------
+    def init(self, key: jax.Array, nozzle_pos=None) -> SimState:
+        """An empty bed, all pool slots free, the nozzle at `nozzle_pos` (3,) mm (default: above
+        the bed centre at print height)."""
+        cfg = self.config
+        p = cfg.pool_size
+        if nozzle_pos is None:
+            nozzle_pos = jnp.array([0.5 * cfg.bed_size_mm, 0.5 * cfg.bed_size_mm, cfg.print_height_mm])
+        nozzle_pos = jnp.asarray(nozzle_pos, jnp.float32)
+        data = mjx.make_data(self.mjx_model)
+        qpos = jnp.broadcast_to(self._park, (p, 3)).ravel()
+        data = data.replace(qpos=qpos, mocap_pos=nozzle_pos[None, :])
+        n = cfg.bed_cells
+        return SimState(
+            data=data, active=jnp.zeros((p,), bool), age=jnp.zeros((p,), jnp.float32),
+            heightfield=jnp.zeros((n, n), jnp.float32), nozzle_pos=nozzle_pos,
+            nozzle_speed=jnp.zeros((), jnp.float32), emit_carry=jnp.zeros((), jnp.float32),
+            emit_slot=jnp.zeros((), jnp.int32), emitted=jnp.zeros((), jnp.int32),
+            baked=jnp.zeros((), jnp.int32), neighbor_overflow=jnp.zeros((), jnp.int32),
+            time=jnp.zeros((), jnp.float32), key=key,
+        )
+
+    def init_with_particles(self, key: jax.Array, positions, nozzle_pos=None) -> SimState:
+        """Like `init`, with particles already at `positions` (N, 3) mm, N <= pool_size, counted
+        as emitted (for tests and benchmarks)."""
+        state = self.init(key, nozzle_pos)
+        positions = jnp.asarray(positions, jnp.float32)
+        n = positions.shape[0]
+        if positions.ndim != 2 or positions.shape[1] != 3 or n > self.config.pool_size:
+            raise ValueError(
+                f"positions must have shape (N, 3) with N <= pool_size={self.config.pool_size}, "
+                f"got {tuple(positions.shape)}"
+            )
+        x = state.positions.at[:n].set(positions)
+        return state.replace(
+            data=state.data.replace(qpos=x.ravel()),
+            active=state.active.at[:n].set(True), emitted=jnp.asarray(n, jnp.int32),
+        )
+
+    # ---- one substep -------------------------------------------------------------------------
+    def substep(self, state: SimState, tip, flow, dt) -> SimState:
+        """Advance by dt (s) with the nozzle tip at `tip` (3,) mm and flow Q (mm^3/s)."""
+        cfg = self.config
+        tip = jnp.asarray(tip, jnp.float32)
+        dt = jnp.asarray(dt, jnp.float32)
+        key, k_emit = jax.random.split(state.key)
+        x, v = state.positions, state.velocities
+        active, age, h = state.active, state.age, state.heightfield
+
+        if cfg.bake:
+            h, active, n_baked = self._bake(x, v, active, age, h, tip)
+        else:
+            n_baked = jnp.zeros((), jnp.int32)
+        h = hf.spread(h, dt, cfg)
+        x, v, active, age, carry, slot, n_emit = emitter.emit(
+            k_emit, x, v, active, age, state.emit_carry, state.emit_slot, tip, flow, dt, cfg
+        )
+        x = jnp.where(active[:, None], x, self._park)
+        v = jnp.where(active[:, None], v, 0.0)
+        x_old = x
+
+        model = self.mjx_model.tree_replace({"opt.timestep": jnp.maximum(dt, 1e-6)})
+        data = state.data.replace(qpos=x.ravel(), qvel=v.ravel(), mocap_pos=tip[None, :])
+        data = mjx.step(model, data)
+        x_pred = data.qpos.reshape(-1, 3)
+        x_pred = jnp.where(active[:, None], x_pred, self._park)
+
+        cand, overflow = neighbors.grid_candidates(x_pred, active, cfg)
+        x_new = pbf.project_density(x_pred, active, cand, tip, h, cfg)
+        # Friction: particles resting on the plate or deposit keep part of their footing.
+        _, touching = collision.project_surface(x_new, h, cfg)
+        keep = jnp.where(touching, 1.0 - cfg.material.plate_friction, 1.0)
+        x_new = x_new.at[:, :2].set(x_old[:, :2] + keep[:, None] * (x_new[:, :2] - x_old[:, :2]))
+        x_new, _ = collision.project_all(x_new, tip, h, cfg)
+        x_new = jnp.where(active[:, None], x_new, self._park)
+
+        v_new = jnp.where(dt > 0, (x_new - x_old) / jnp.maximum(dt, 1e-6), v)
+        v_new = pbf.xsph(v_new, x_new, active, cand, cfg)
+        speed = jnp.sqrt(jnp.sum(v_new * v_new, axis=1, keepdims=True) + 1e-20)
+        v_new = v_new * jnp.minimum(1.0, cfg.max_speed_mm_s / speed)
+        v_new = jnp.where(active[:, None], v_new, 0.0)
+
+        data = data.replace(qpos=x_new.ravel(), qvel=v_new.ravel())
+        return state.replace(
+            data=data, active=active, age=jnp.where(active, age + dt, 0.0), heightfield=h,
+            emit_carry=carry, emit_slot=slot, emitted=state.emitted + n_emit,
+            baked=state.baked + n_baked, neighbor_overflow=jnp.maximum(state.neighbor_overflow, overflow),
+            time=state.time + dt, key=key, nozzle_pos=tip,
+        )
+
+    def _bake(self, x, v, active, age, h, tip):
+        """Move up to max_bake_per_substep settled particles into the heightfield, lowest and
+        oldest first; particles past bake_max_age_s go regardless, and so do the oldest when the
+        pool is nearly full (the emitter would otherwise have to wait)."""
+        cfg = self.config
+        r = cfg.particle_radius_mm
+        speed = jnp.sqrt(jnp.sum(v * v, axis=1))
+        sdf, _ = nozzle_sdf(x, tip, cfg.nozzle)
+        floor = hf.sample(h, x[:, :2], cfg.cell_mm) + r
+        resting = x[:, 2] <= floor + 0.5 * r
+        settled = active & (age >= cfg.bake_min_age_s) & (speed < cfg.bake_speed_mm_s) & resting
+        settled = settled & (sdf > cfg.bake_clearance_mm + r)
+        n_free = jnp.sum((~active).astype(jnp.int32))
+        crowded = n_free < 2 * cfg.max_emit_per_substep
+        forced = active & ((age >= cfg.bake_max_age_s) | (crowded & (age >= cfg.bake_min_age_s)))
+        lowness = 1.0 / (1.0 + x[:, 2])  # in (0, 1]: lower particles first
+        priority = jnp.where(forced, 4.0 + age, jnp.where(settled, 2.0 + lowness, -1.0))
+        k = min(cfg.max_bake_per_substep, cfg.pool_size)
+        val, idx = jax.lax.top_k(priority, k)
+        do = val > 0.0
+        h = hf.splat(h, x[idx, :2], do.astype(jnp.float32), cfg)
+        active = active.at[idx].set(active[idx] & ~do)
+        return h, active, jnp.sum(do.astype(jnp.int32))
+
+    # ---- moves -------------------------------------------------------------------------------
+    def move(self, state: SimState, target, feed, exit_speed, flow) -> SimState:
+        """Move the nozzle in a straight line to `target` (3,) mm, cruising at most at `feed`
+        (mm/s), arriving at `exit_speed` (mm/s), extruding Q = `flow` (mm^3/s); `substeps`
+        substeps of dt = duration / substeps."""
+        cfg = self.config
+        target = jnp.asarray(target, jnp.float32)
+        prof = gantry.plan_move(
+            state.nozzle_pos, target, state.nozzle_speed, feed, exit_speed,
+            cfg.gantry_max_speed_mm_s, cfg.gantry_max_accel_mm_s2,
+        )
+        k_sub = cfg.substeps
+        dt = prof.duration / k_sub
+
+        def body(st, k):
+            tip, speed = gantry.position_at(prof, (k + 1) * dt)
+            st = self.substep(st, tip, flow, dt)
+            return st.replace(nozzle_speed=speed), None
+
+        state, _ = jax.lax.scan(body, state, jnp.arange(k_sub))
+        return state.replace(nozzle_pos=target, nozzle_speed=prof.v1)
+
+    def dwell(self, state: SimState, duration, flow=0.0) -> SimState:
+        """Hold the nozzle still for `duration` (s) in `substeps` substeps, extruding `flow`."""
+        dt = jnp.asarray(duration, jnp.float32) / self.config.substeps
+
+        def body(st, _):
+            return self.substep(st, st.nozzle_pos, flow, dt), None
+
+        state, _ = jax.lax.scan(body, state, None, length=self.config.substeps)
+        return state.replace(nozzle_speed=jnp.zeros((), jnp.float32))
+
+    # ---- read-outs ---------------------------------------------------------------------------
+    def deposit(self, state: SimState) -> jnp.ndarray:
+        """The whole deposit as heights (n, n) mm: the heightfield plus every active particle
+        splatted as if baked now."""
+        x = state.positions
+        return hf.splat(state.heightfield, x[:, :2], state.active.astype(jnp.float32), self.config)
+
+    def volumes(self, state: SimState) -> dict[str, jnp.ndarray]:
+        """Emitted, heightfield, active-particle and deposited (= heightfield + active) volume
+        (mm^3)."""
+        vp = self.config.particle_volume_mm3
+        field = hf.volume(state.heightfield, self.config)
+        particles = jnp.sum(state.active.astype(jnp.float32)) * vp
+        return {
+            "emitted_volume_mm3": state.emitted.astype(jnp.float32) * vp,
+            "heightfield_volume_mm3": field,
+            "particle_volume_mm3": particles,
+            "deposited_volume_mm3": field + particles,
+        }
+
+    @functools.cached_property
+    def jit_move(self):
+        return jax.jit(self.move)
+
+    @functools.cached_property
+    def jit_dwell(self):
+        return jax.jit(self.dwell)
