@@ -130,5 +130,6 @@ def mesh_folder_specs(
         key = normalise_id(row["mesh"])
         p = index.get(key)
         specs.append(SliceSpec(key=key, source="mesh", path=None if p is None else str(p), cut_height=row["cut_height"],
-                               slice_scale=row["slice_scale"], origin=f"{Path(table).name} line {row['row']}"))
+                               slice_scale=row["slice_scale"],
+                               origin=f"{Path(table).name} line {row['row']}" + ("" if p else f" (folder {root})")))
     return specs

@@ -188,8 +188,9 @@ def place_on_bed(
     simplify_tol_mm: float = 0.0,
     name: str = "slice",
 ) -> MultiPolygon:
-    """Scale `region` about its bounding-box centre so its larger side is slice_scale x
-    bed_size_mm (None keeps its size), move that centre to the bed centre, simplify.
+    """Scale `region` uniformly so its larger bounding-box side is slice_scale x bed_size_mm
+    (None keeps its size), simplify (tolerance in bed mm), and move its bounding-box centre
+    to the bed centre (L/2, L/2).
 
     Raises BedFitError if the result leaves [0, L]^2, DegenerateGeometryError if nothing is left.
     """
@@ -200,14 +201,21 @@ def place_on_bed(
     size = max(x1 - x0, y1 - y0)
     if size <= 0.0:
         raise DegenerateGeometryError(f"{name}: the slice has zero extent")
-    cx, cy = (x0 + x1) / 2.0, (y0 + y1) / 2.0
     factor = 1.0 if slice_scale is None else slice_scale * bed_size_mm / size
-    placed = affinity.affine_transform(region, [factor, 0.0, 0.0, factor, bed_size_mm / 2 - factor * cx, bed_size_mm / 2 - factor * cy])
+    placed = affinity.scale(region, factor, factor, origin=(0.0, 0.0))
     if simplify_tol_mm > 0.0:
-        placed = placed.simplify(simplify_tol_mm, preserve_topology=True)
+        placed = orient_region(placed.simplify(simplify_tol_mm, preserve_topology=True), min_area=1e-9)
+        if placed.is_empty:
+            raise DegenerateGeometryError(f"{name}: nothing left after simplification")
+    # exact size and centre after simplification
+    x0, y0, x1, y1 = placed.bounds
+    size = max(x1 - x0, y1 - y0)
+    f2 = 1.0 if slice_scale is None else slice_scale * bed_size_mm / size
+    cx, cy = (x0 + x1) / 2.0, (y0 + y1) / 2.0
+    placed = affinity.affine_transform(placed, [f2, 0.0, 0.0, f2, bed_size_mm / 2 - f2 * cx, bed_size_mm / 2 - f2 * cy])
     placed = orient_region(placed, min_area=1e-9)
     if placed.is_empty:
-        raise DegenerateGeometryError(f"{name}: nothing left after placement and simplification")
+        raise DegenerateGeometryError(f"{name}: nothing left after placement")
     bx0, by0, bx1, by1 = placed.bounds
     eps = 1e-9 * bed_size_mm
     if bx0 < -eps or by0 < -eps or bx1 > bed_size_mm + eps or by1 > bed_size_mm + eps:
