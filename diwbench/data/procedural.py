@@ -223,7 +223,7 @@ def _ring(arg, rng, d, w):
 
 
 SHAPES: dict[str, ShapeInfo] = {
-    "square": ShapeInfo(_square, "side mm", 10.0, 0.5, 18.0, False, "plain square (the demo's built-in square)"),
+    "square": ShapeInfo(_square, "side mm", 10.0, 0.5, 18.0, False, "plain axis-aligned square (default side 10 mm)"),
     "rounded-rect": ShapeInfo(_rounded_rect, "corner radius mm", None, 0.0, 6.0, False, "rounded rectangle"),
     "plate-holes": ShapeInfo(_plate_holes, "holes", 3, 1, 24, True, "plate with round holes"),
     "plate-square-holes": ShapeInfo(_plate_square_holes, "holes", 3, 1, 24, True, "plate with square holes"),

@@ -1,26 +1,26 @@
-"""Drawing of a slice (matplotlib, Agg): target, outline, infill, travel moves, thin features."""
+"""Drawing of a slice (matplotlib Figure on an Agg canvas, no pyplot state): target, outline, infill, travel moves, thin features."""
 
 from __future__ import annotations
 
 import os
 
-import matplotlib
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
-from matplotlib.patches import Rectangle  # noqa: E402
-
-from diwbench.geometry.paths import ROLE_INFILL, ROLE_OUTLINE, SEG_TRAVEL  # noqa: E402
-from diwbench.geometry.pipeline import Slice  # noqa: E402
+from diwbench.geometry.paths import ROLE_INFILL, ROLE_OUTLINE, SEG_TRAVEL
+from diwbench.geometry.pipeline import Slice
 
 
 def draw_slice(sl: Slice, out_png: str | os.PathLike, dpi: int = 150) -> str:
     """Write a PNG of the slice: target image (grey), outline (blue), infill (green), travel
     moves (dashed red), thin features (orange boxes). Axes in mm, bed frame. Returns the path."""
     L = sl.config.bed_size_mm
-    fig, ax = plt.subplots(figsize=(6.4, 6.4))
+    fig = Figure(figsize=(6.4, 6.4))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
     ax.imshow(sl.target_image, origin="lower", extent=(0, L, 0, L), cmap="Greys", vmin=0, vmax=2.5, interpolation="nearest")
     p = sl.path
     for role, colour, label in ((ROLE_OUTLINE, "tab:blue", "outline"), (ROLE_INFILL, "tab:green", "infill")):
@@ -46,5 +46,4 @@ def draw_slice(sl: Slice, out_png: str | os.PathLike, dpi: int = 150) -> str:
     ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
     os.makedirs(os.path.dirname(os.path.abspath(out_png)), exist_ok=True)
     fig.savefig(out_png, dpi=dpi, bbox_inches="tight")
-    plt.close(fig)
     return str(out_png)
