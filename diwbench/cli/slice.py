@@ -121,11 +121,14 @@ def run(args: argparse.Namespace) -> int:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"diwbench slice: error: {msg}", file=sys.stderr)
         return 2
-    if args.json:
-        out = sl.summary()
-        if png:
-            out["png"] = png
-        print(json.dumps(out, indent=2))
-    else:
-        _print_summary(sl, png)
+    try:
+        if args.json:
+            out = sl.summary()
+            if png:
+                out["png"] = png
+            print(json.dumps(out, indent=2))
+        else:
+            _print_summary(sl, png)
+    except BrokenPipeError:  # e.g. piped into `head`
+        sys.stderr.close()
     return 0
