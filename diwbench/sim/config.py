@@ -62,6 +62,8 @@ class SimConfig:
       than bake_max_age_s; at most max_bake_per_substep per substep.
     Spreading: spread_iterations explicit thin-film iterations per substep.
     substeps: substeps per move (each env's dt = move duration / substeps; see docs).
+    mjx_pipeline: 'particle' (MJX's stages without the unused O(nbody x nv) Cartesian-force
+      accumulation; see diwbench.sim.mjx_step) or 'full' (`mjx.step` itself).
     """
 
     material: Material = dataclasses.field(default_factory=lambda: get_material("medium"))
@@ -73,24 +75,25 @@ class SimConfig:
     pool_size: int = 1024
     particle_radius_mm: float = 0.05
     kernel_factor: float = 1.5
-    neighbors_per_row: int = 12
+    neighbors_per_row: int = 16
     pbf_iterations: int = 3
     cohesion: float = 0.0
     relaxation: float = 1e-2
     terminal_speed_mm_s: float = 2.0
-    max_speed_mm_s: float = 20.0
+    max_speed_mm_s: float = 6.0
     gravity_mm_s2: float = 9810.0
     gantry_max_speed_mm_s: float = 2.0
     gantry_max_accel_mm_s2: float = 1.0
     max_emit_per_substep: int = 24
     bake: bool = True
-    bake_min_age_s: float = 1.0
+    bake_min_age_s: float = 0.25
     bake_max_age_s: float = 6.0
-    bake_speed_mm_s: float = 0.2
+    bake_speed_mm_s: float = 0.5
     bake_clearance_mm: float = 0.15
     max_bake_per_substep: int = 24
     spread_iterations: int = 1
     substeps: int = 16
+    mjx_pipeline: str = "particle"
 
     # ---- derived quantities -----------------------------------------------------------------
     @property
@@ -141,6 +144,8 @@ class SimConfig:
         _check_int("max_bake_per_substep", self.max_bake_per_substep, 1, 4096)
         _check_int("spread_iterations", self.spread_iterations, 0, 64)
         _check_int("substeps", self.substeps, 1, 10000)
+        if self.mjx_pipeline not in ("particle", "full"):
+            raise ValueError(f"mjx_pipeline must be 'particle' or 'full', got {self.mjx_pipeline!r}")
         _check_range("bed_size_mm", self.bed_size_mm, 1.0, 1000.0, "mm")
         _check_range("particle_radius_mm", self.particle_radius_mm, 0.005, 1.0, "mm")
         _check_range("kernel_factor", self.kernel_factor, 1.0, 4.0, "")

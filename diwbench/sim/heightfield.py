@@ -103,3 +103,29 @@ def spread(heightfield: jnp.ndarray, dt: jnp.ndarray, config: SimConfig) -> jnp.
 def volume(heightfield: jnp.ndarray, config: SimConfig) -> jnp.ndarray:
     """Heightfield volume (mm^3)."""
     return jnp.sum(heightfield) * config.cell_mm**2
+
+
+def plow(heightfield: jnp.ndarray, tip: jnp.ndarray, config: SimConfig) -> jnp.ndarray:
+    """The nozzle pushes settled material aside: inside the footprint of its tip (radius
+    R0 + r) the deposit is cut down to one particle spacing s below the tip (room for the
+    material leaving the emitter), and the cut volume is laid on the ring
+    just outside (R0 + r to R0 + r + 2s), so volume is conserved. Works on a window around the
+    tip, so its cost does not grow with the bed."""
+    n = heightfield.shape[0]
+    c = config.cell_mm
+    r_foot = 0.5 * config.nozzle.tip_outer_diameter_mm + config.particle_radius_mm
+    r_ring = r_foot + 2.0 * config.spacing_mm
+    half = int(math.ceil(r_ring / c)) + 1
+    w = min(2 * half + 1, n)
+    ix0 = jnp.clip(jnp.floor(tip[0] / c).astype(jnp.int32) - half, 0, n - w)
+    iy0 = jnp.clip(jnp.floor(tip[1] / c).astype(jnp.int32) - half, 0, n - w)
+    patch = jax.lax.dynamic_slice(heightfield, (iy0, ix0), (w, w))
+    xs = (ix0 + jnp.arange(w) + 0.5) * c - tip[0]
+    ys = (iy0 + jnp.arange(w) + 0.5) * c - tip[1]
+    rho = jnp.sqrt(ys[:, None] ** 2 + xs[None, :] ** 2)
+    cap = jnp.maximum(tip[2] - config.spacing_mm, 0.0)
+    foot = rho < r_foot
+    cut = jnp.where(foot, jnp.maximum(patch - cap, 0.0), 0.0)
+    ring = ((rho >= r_foot) & (rho < r_ring)).astype(patch.dtype)
+    patch = patch - cut + ring * (jnp.sum(cut) / jnp.maximum(jnp.sum(ring), 1.0))
+    return jax.lax.dynamic_update_slice(heightfield, patch, (iy0, ix0))

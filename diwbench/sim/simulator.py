@@ -2,9 +2,9 @@
 
 One substep:
   1. bake settled (or old) particles into the heightfield;
-  2. spread the heightfield (thin-film law of the material);
+  2. spread the heightfield (thin-film law of the material); the nozzle plows it aside;
   3. emit new particles at the nozzle tip;
-  4. `mjx.step`: gravity and the ink's drag move the particles (and the mocap nozzle);
+  4. the MJX step (`diwbench.sim.mjx_step`): gravity and the ink's drag move the particles (and the mocap nozzle);
   5. neighbour grid, PBF density projection with plate/deposit/nozzle constraints, friction;
   6. velocities from the position change, XSPH smoothing.
 Every function is pure, jit- and vmap-able; vmap over states (and commands) for a batch.
@@ -26,6 +26,7 @@ from mujoco import mjx
 
 from diwbench.sim import collision, emitter, gantry, heightfield as hf, neighbors, pbf
 from diwbench.sim.config import SimConfig
+from diwbench.sim.mjx_step import step_fn
 from diwbench.sim.nozzle import nozzle_sdf
 from diwbench.sim.scene import PARK_Z_MM, build_model
 from diwbench.sim.state import SimState
@@ -43,6 +44,7 @@ class Simulator:
         self.config = config.validate()
         self.mj_model: mujoco.MjModel = build_model(self.config)
         self.mjx_model = mjx.put_model(self.mj_model)
+        self._mjx_step = step_fn(self.config.mjx_pipeline)
         self._park = jnp.array([0.5 * config.bed_size_mm, 0.5 * config.bed_size_mm, PARK_Z_MM])
 
     # ---- construction ------------------------------------------------------------------------
@@ -99,6 +101,7 @@ class Simulator:
         else:
             n_baked = jnp.zeros((), jnp.int32)
         h = hf.spread(h, dt, cfg)
+        h = hf.plow(h, tip, cfg)
         x, v, active, age, carry, slot, n_emit = emitter.emit(
             k_emit, x, v, active, age, state.emit_carry, state.emit_slot, tip, flow, dt, cfg
         )
@@ -108,7 +111,7 @@ class Simulator:
 
         model = self.mjx_model.tree_replace({"opt.timestep": jnp.maximum(dt, 1e-6)})
         data = state.data.replace(qpos=x.ravel(), qvel=v.ravel(), mocap_pos=tip[None, :])
-        data = mjx.step(model, data)
+        data = self._mjx_step(model, data)
         x_pred = data.qpos.reshape(-1, 3)
         x_pred = jnp.where(active[:, None], x_pred, self._park)
 
@@ -160,10 +163,11 @@ class Simulator:
         return h, active, jnp.sum(do.astype(jnp.int32))
 
     # ---- moves -------------------------------------------------------------------------------
-    def move(self, state: SimState, target, feed, exit_speed, flow) -> SimState:
+    def move(self, state: SimState, target, feed, exit_speed, flow, min_duration=0.0) -> SimState:
         """Move the nozzle in a straight line to `target` (3,) mm, cruising at most at `feed`
-        (mm/s), arriving at `exit_speed` (mm/s), extruding Q = `flow` (mm^3/s); `substeps`
-        substeps of dt = duration / substeps."""
+        (mm/s), arriving at `exit_speed` (mm/s), extruding Q = `flow` (mm^3/s), in `substeps`
+        substeps of dt = duration / substeps. The move lasts at least `min_duration` (s): the
+        nozzle waits at `target` for the rest (a dwell is a zero-length move)."""
         cfg = self.config
         target = jnp.asarray(target, jnp.float32)
         prof = gantry.plan_move(
@@ -171,7 +175,7 @@ class Simulator:
             cfg.gantry_max_speed_mm_s, cfg.gantry_max_accel_mm_s2,
         )
         k_sub = cfg.substeps
-        dt = prof.duration / k_sub
+        dt = jnp.maximum(prof.duration, jnp.asarray(min_duration, jnp.float32)) / k_sub
 
         def body(st, k):
             tip, speed = gantry.position_at(prof, (k + 1) * dt)
@@ -182,14 +186,9 @@ class Simulator:
         return state.replace(nozzle_pos=target, nozzle_speed=prof.v1)
 
     def dwell(self, state: SimState, duration, flow=0.0) -> SimState:
-        """Hold the nozzle still for `duration` (s) in `substeps` substeps, extruding `flow`."""
-        dt = jnp.asarray(duration, jnp.float32) / self.config.substeps
-
-        def body(st, _):
-            return self.substep(st, st.nozzle_pos, flow, dt), None
-
-        state, _ = jax.lax.scan(body, state, None, length=self.config.substeps)
-        return state.replace(nozzle_speed=jnp.zeros((), jnp.float32))
+        """Hold the nozzle still for `duration` (s), extruding `flow` (mm^3/s)."""
+        state = state.replace(nozzle_speed=jnp.zeros((), jnp.float32))
+        return self.move(state, state.nozzle_pos, 1.0, 0.0, flow, duration)
 
     # ---- read-outs ---------------------------------------------------------------------------
     def deposit(self, state: SimState) -> jnp.ndarray:
