@@ -83,6 +83,8 @@ def run_demo(
     state = run_moves(sim, state, printing, chunk=8, on_chunk=report)
     print_time = float(state.time)
     state = run_moves(sim, state, settling, chunk=8, on_chunk=report)
+    if on_progress is not None:
+        on_progress(float(state.time), float(state.time))
     deposit = np.asarray(sim.deposit(state))
     vols = {k: float(v) for k, v in sim.volumes(state).items()}
     widths = []

@@ -24,6 +24,21 @@ def project_surface(x, heightfield, config: SimConfig):
     return jnp.concatenate([xy, z[:, None]], axis=1), touching
 
 
+def plate_friction(x, x_old, x_pred, heightfield, config: SimConfig):
+    """Coulomb friction of particles on the plate and deposit, position-based: a particle the
+    surface held up by a depth d this substep (it was predicted d below its floor) loses up to
+    mu * d of its sideways displacement, mu = material.plate_friction. Only resting particles
+    are held, and no more than friction allows, so density corrections still spread a pile."""
+    r = config.particle_radius_mm
+    floor = hf.sample(heightfield, jnp.clip(x[:, :2], r, config.bed_size_mm - r), config.cell_mm) + r
+    depth = jnp.maximum(floor - x_pred[:, 2], 0.0)
+    resting = x[:, 2] <= floor + 0.05 * r
+    slide = x[:, :2] - x_old[:, :2]
+    norm = jnp.sqrt(jnp.sum(slide * slide, axis=1) + 1e-20)
+    keep = jnp.where(resting, jnp.maximum(0.0, 1.0 - config.material.plate_friction * depth / norm), 1.0)
+    return x.at[:, :2].set(x_old[:, :2] + keep[:, None] * slide)
+
+
 def project_nozzle(x, tip, config: SimConfig):
     """Push particles out of the nozzle to a clearance r along the nozzle's outward normal."""
     sdf, n = nozzle_sdf(x, tip, config.nozzle)
@@ -48,12 +63,15 @@ def project_nozzle_radial(x, tip, config: SimConfig):
     return jnp.concatenate([new_xy, x[:, 2:3]], axis=1)
 
 
-def project_all(x, tip, heightfield, config: SimConfig):
-    """All constraints, ending with both hold: surface, nozzle, surface again, and for particles
-    the nozzle pushed back under the surface, a radial exit followed by the surface."""
+def project_all(x, tip, heightfield, config: SimConfig, exit_iterations: int = 3):
+    """All constraints, ending with both holding: surface, then the nozzle along its normal;
+    then, for particles the surface pushed back into the nozzle (trapped between the tip and a
+    deposit), radial exits alternated with the surface. Each lift next to the tapered wall
+    costs at most taper * lift of clearance, so the alternation converges geometrically."""
     x, _ = project_surface(x, heightfield, config)
     x = project_nozzle(x, tip, config)
-    x, _ = project_surface(x, heightfield, config)
-    x = project_nozzle_radial(x, tip, config)
     x, touching = project_surface(x, heightfield, config)
+    for _ in range(exit_iterations):
+        x = project_nozzle_radial(x, tip, config)
+        x, touching = project_surface(x, heightfield, config)
     return x, touching

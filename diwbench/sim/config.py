@@ -60,7 +60,8 @@ class SimConfig:
     Settling: bake particles into the heightfield once older than bake_min_age_s, slower than
       bake_speed_mm_s and farther than bake_clearance_mm from the nozzle's wall, or once older
       than bake_max_age_s; at most max_bake_per_substep per substep.
-    Spreading: spread_iterations explicit thin-film iterations per substep.
+    Spreading: at most max_spread_iterations explicit thin-film sub-steps per substep (as many
+      as stability needs; 0 switches spreading off).
     substeps: substeps per move (each env's dt = move duration / substeps; see docs).
     mjx_pipeline: 'particle' (MJX's stages without the unused O(nbody x nv) Cartesian-force
       accumulation; see diwbench.sim.mjx_step) or 'full' (`mjx.step` itself).
@@ -79,7 +80,7 @@ class SimConfig:
     pbf_iterations: int = 3
     cohesion: float = 0.0
     relaxation: float = 1e-2
-    terminal_speed_mm_s: float = 2.0
+    terminal_speed_mm_s: float = 0.25
     max_speed_mm_s: float = 6.0
     gravity_mm_s2: float = 9810.0
     gantry_max_speed_mm_s: float = 2.0
@@ -91,7 +92,7 @@ class SimConfig:
     bake_speed_mm_s: float = 0.5
     bake_clearance_mm: float = 0.15
     max_bake_per_substep: int = 24
-    spread_iterations: int = 1
+    max_spread_iterations: int = 16
     substeps: int = 16
     mjx_pipeline: str = "particle"
 
@@ -142,7 +143,7 @@ class SimConfig:
         _check_int("pbf_iterations", self.pbf_iterations, 0, 50)
         _check_int("max_emit_per_substep", self.max_emit_per_substep, 1, 4096)
         _check_int("max_bake_per_substep", self.max_bake_per_substep, 1, 4096)
-        _check_int("spread_iterations", self.spread_iterations, 0, 64)
+        _check_int("max_spread_iterations", self.max_spread_iterations, 0, 1024)
         _check_int("substeps", self.substeps, 1, 10000)
         if self.mjx_pipeline not in ("particle", "full"):
             raise ValueError(f"mjx_pipeline must be 'particle' or 'full', got {self.mjx_pipeline!r}")

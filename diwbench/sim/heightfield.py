@@ -61,22 +61,29 @@ def splat(heightfield: jnp.ndarray, xy: jnp.ndarray, weight: jnp.ndarray, config
 
 
 def spread(heightfield: jnp.ndarray, dt: jnp.ndarray, config: SimConfig) -> jnp.ndarray:
-    """Advance the film by dt (s): `spread_iterations` explicit steps of the gravity-driven
-    thin-film (lubrication) equation with a Bingham yield stress,
+    """Advance the film by dt (s) with the gravity-driven thin-film (lubrication) equation and a
+    Bingham yield stress,
 
         dh/dt = div( h^3 / (3 mu) * rho g grad h * max(0, 1 - tau_y / (rho g h |grad h|)) ),
 
     in flux form with zero flux through the bed's edges, so volume is conserved exactly (up to
-    rounding). Each face's diffusivity is capped at c^2 / (4 dt_iter), the explicit stability
-    limit, which also keeps h >= 0; the cap binds only for tall, runny films (see docs).
+    rounding). Explicit steps are sub-cycled: as many as the stability limit
+    dt_i <= c^2 / (4 D_max) needs for the film's current largest diffusivity
+    D_max = rho g h_max^3 / (3 mu), at most `max_spread_iterations` (a `while_loop`: under vmap
+    the batch runs the largest count). If that bound binds, each face's diffusivity is capped at
+    the limit, which keeps h >= 0 and only slows the runniest films (see docs).
     """
     mat = config.material
     c = config.cell_mm
     rho_g = mat.density_g_mm3 * config.gravity_mm_s2
-    iters = config.spread_iterations
-    if iters == 0:
+    if config.max_spread_iterations == 0:
         return heightfield
-    dti = dt / iters
+    h_max = jnp.max(heightfield)
+    d_max = rho_g * h_max**3 / (3.0 * mat.viscosity_pa_s)
+    stable_dt = 0.9 * c * c / (4.0 * jnp.maximum(d_max, 1e-12))
+    n_iter = jnp.clip(jnp.ceil(dt / stable_dt), 1, config.max_spread_iterations).astype(jnp.int32)
+    n_iter = jnp.where(dt > 0, n_iter, 0)
+    dti = dt / jnp.maximum(n_iter, 1)
     d_cap = 0.9 * c * c / (4.0 * jnp.maximum(dti, 1e-12))
 
     def face_flux(h_a, h_b):
@@ -88,16 +95,16 @@ def spread(heightfield: jnp.ndarray, dt: jnp.ndarray, config: SimConfig) -> jnp.
         yield_factor = jnp.maximum(0.0, 1.0 - mat.yield_stress_pa / jnp.maximum(tau, 1e-20))
         return -diff * grad * yield_factor
 
-    def one(h, _):
+    def one(_, h):
         fx = face_flux(h[:, :-1], h[:, 1:])  # (n, n-1), from ix to ix+1
         fy = face_flux(h[:-1, :], h[1:, :])  # (n-1, n), from iy to iy+1
-        div = jnp.zeros_like(h)
-        div = div.at[:, :-1].add(fx).at[:, 1:].add(-fx)
-        div = div.at[:-1, :].add(fy).at[1:, :].add(-fy)
-        return jnp.maximum(h - dti * div / c, 0.0), None
+        zc = jnp.zeros((h.shape[0], 1), h.dtype)
+        zr = jnp.zeros((1, h.shape[1]), h.dtype)
+        div = (jnp.concatenate([fx, zc], 1) - jnp.concatenate([zc, fx], 1)
+               + jnp.concatenate([fy, zr], 0) - jnp.concatenate([zr, fy], 0))
+        return jnp.maximum(h - dti * div / c, 0.0)
 
-    out, _ = jax.lax.scan(one, heightfield, None, length=iters)
-    return out
+    return jax.lax.fori_loop(0, n_iter, one, heightfield)
 
 
 def volume(heightfield: jnp.ndarray, config: SimConfig) -> jnp.ndarray:

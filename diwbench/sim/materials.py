@@ -20,24 +20,21 @@ class Material:
       yield_stress_pa: Bingham yield stress (Pa). The film flows only where the gravity-driven
         shear stress at its base, rho g h |grad h|, exceeds it: pastes stop, inks keep flowing.
       density_g_mm3: mass density (g/mm^3); 1.2e-3 is a typical filled ink.
-      xsph: XSPH velocity-smoothing coefficient of the particle phase, in [0, 1).
-      plate_friction: fraction of tangential motion removed while a particle touches the plate
-        or deposit, in [0, 1] (1 = no slip).
+      plate_friction: Coulomb friction coefficient of fresh material on the plate and deposit
+        (position-based: a particle held up by d loses up to mu * d of its slide).
     """
 
     name: str
     viscosity_pa_s: float
     yield_stress_pa: float
     density_g_mm3: float = 1.2e-3
-    xsph: float = 0.1
     plate_friction: float = 0.6
 
     def validate(self) -> None:
         _check_range("material.viscosity_pa_s", self.viscosity_pa_s, 1e-3, 1e7, "Pa s")
         _check_range("material.yield_stress_pa", self.yield_stress_pa, 0.0, 1e6, "Pa")
         _check_range("material.density_g_mm3", self.density_g_mm3, 1e-5, 1e-1, "g/mm^3")
-        _check_range("material.xsph", self.xsph, 0.0, 0.99, "")
-        _check_range("material.plate_friction", self.plate_friction, 0.0, 1.0, "")
+        _check_range("material.plate_friction", self.plate_friction, 0.0, 10.0, "")
 
 
 # The presets. Spreading time of a 0.6 mm wide, 0.25 mm high bead under gravity alone is about
@@ -45,9 +42,9 @@ class Material:
 # within about 15 s), ~90 s for `medium` until its yield stress stops it, and never for `high`,
 # whose yield stress (30 Pa) exceeds the largest gravity stress a bead can make (~3 Pa).
 MATERIALS: dict[str, Material] = {
-    "low": Material("low", viscosity_pa_s=4.0, yield_stress_pa=0.0, xsph=0.05, plate_friction=0.5),
-    "medium": Material("medium", viscosity_pa_s=40.0, yield_stress_pa=0.5, xsph=0.1, plate_friction=0.6),
-    "high": Material("high", viscosity_pa_s=400.0, yield_stress_pa=30.0, xsph=0.2, plate_friction=0.8),
+    "low": Material("low", viscosity_pa_s=4.0, yield_stress_pa=0.0, plate_friction=0.3),
+    "medium": Material("medium", viscosity_pa_s=40.0, yield_stress_pa=0.5, plate_friction=0.6),
+    "high": Material("high", viscosity_pa_s=400.0, yield_stress_pa=30.0, plate_friction=1.0),
 }
 
 

@@ -82,12 +82,3 @@ def project_density(x, active, candidates, tip, heightfield, config: SimConfig):
     x, _ = jax.lax.scan(iteration, x, None, length=config.pbf_iterations)
     del p
     return x
-
-
-def xsph(v, x, active, candidates, config: SimConfig):
-    """XSPH velocity smoothing v_i += c sum_j (v_j - v_i) W_ij / rho0 (the ink's viscosity)."""
-    _, q2, valid = _pair_geometry(x, candidates, config)
-    w = jnp.where(valid, poly6(q2), 0.0) / rest_density(config)
-    v_pad = jnp.concatenate([v, jnp.zeros((1, 3), v.dtype)])
-    dv = jnp.sum(w[..., None] * (v_pad[candidates] - v[:, None, :]), axis=1)
-    return jnp.where(active[:, None], v + config.material.xsph * dv, v)

@@ -84,7 +84,7 @@ def move_table(targets, feed, exit_speeds, flow, min_duration=0.0) -> MoveTable:
     return MoveTable(t, full(feed), full(exit_speeds), full(flow), full(min_duration))
 
 
-def dwell_table(position, duration_s: float, chunk_s: float = 2.0) -> MoveTable:
+def dwell_table(position, duration_s: float, chunk_s: float = 0.32) -> MoveTable:
     """Zero-length moves holding the nozzle at `position` (3,) for `duration_s` in total."""
     n = max(1, int(np.ceil(duration_s / chunk_s)))
     return move_table(np.repeat(np.asarray(position, np.float32)[None], n, 0), 1.0, 0.0, 0.0, duration_s / n)

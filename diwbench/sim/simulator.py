@@ -5,8 +5,9 @@ One substep:
   2. spread the heightfield (thin-film law of the material); the nozzle plows it aside;
   3. emit new particles at the nozzle tip;
   4. the MJX step (`diwbench.sim.mjx_step`): gravity and the ink's drag move the particles (and the mocap nozzle);
-  5. neighbour grid, PBF density projection with plate/deposit/nozzle constraints, friction;
-  6. velocities from the position change, XSPH smoothing.
+  5. neighbour grid, PBF density projection with plate/deposit/nozzle constraints, Coulomb
+     friction on the plate and deposit;
+  6. velocities from the position change.
 Every function is pure, jit- and vmap-able; vmap over states (and commands) for a batch.
 
 Substeps under vmap: every move takes `config.substeps` substeps and each env's dt is its own
@@ -50,12 +51,20 @@ class Simulator:
     # ---- construction ------------------------------------------------------------------------
     def init(self, key: jax.Array, nozzle_pos=None) -> SimState:
         """An empty bed, all pool slots free, the nozzle at `nozzle_pos` (3,) mm (default: above
-        the bed centre at print height)."""
+        the bed centre at print height). Built by a compiled function, so a state made here and
+        one returned by a compiled step have the same placement (no second compilation)."""
+        if nozzle_pos is None:
+            c = 0.5 * self.config.bed_size_mm
+            nozzle_pos = (c, c, self.config.print_height_mm)
+        return self._init_compiled(key, jnp.asarray(nozzle_pos, jnp.float32))
+
+    @functools.cached_property
+    def _init_compiled(self):
+        return jax.jit(self._init)
+
+    def _init(self, key, nozzle_pos) -> SimState:
         cfg = self.config
         p = cfg.pool_size
-        if nozzle_pos is None:
-            nozzle_pos = jnp.array([0.5 * cfg.bed_size_mm, 0.5 * cfg.bed_size_mm, cfg.print_height_mm])
-        nozzle_pos = jnp.asarray(nozzle_pos, jnp.float32)
         data = mjx.make_data(self.mjx_model)
         qpos = jnp.broadcast_to(self._park, (p, 3)).ravel()
         data = data.replace(qpos=qpos, mocap_pos=nozzle_pos[None, :])
@@ -80,11 +89,19 @@ class Simulator:
                 f"positions must have shape (N, 3) with N <= pool_size={self.config.pool_size}, "
                 f"got {tuple(positions.shape)}"
             )
-        x = state.positions.at[:n].set(positions)
-        return state.replace(
-            data=state.data.replace(qpos=x.ravel()),
-            active=state.active.at[:n].set(True), emitted=jnp.asarray(n, jnp.int32),
-        )
+        return self._place_compiled(state, positions)
+
+    @functools.cached_property
+    def _place_compiled(self):
+        def place(state, positions):
+            n = positions.shape[0]
+            x = state.positions.at[:n].set(positions)
+            return state.replace(
+                data=state.data.replace(qpos=x.ravel()),
+                active=state.active.at[:n].set(True), emitted=jnp.asarray(n, jnp.int32),
+            )
+
+        return jax.jit(place)
 
     # ---- one substep -------------------------------------------------------------------------
     def substep(self, state: SimState, tip, flow, dt) -> SimState:
@@ -117,15 +134,11 @@ class Simulator:
 
         cand, overflow = neighbors.grid_candidates(x_pred, active, cfg)
         x_new = pbf.project_density(x_pred, active, cand, tip, h, cfg)
-        # Friction: particles resting on the plate or deposit keep part of their footing.
-        _, touching = collision.project_surface(x_new, h, cfg)
-        keep = jnp.where(touching, 1.0 - cfg.material.plate_friction, 1.0)
-        x_new = x_new.at[:, :2].set(x_old[:, :2] + keep[:, None] * (x_new[:, :2] - x_old[:, :2]))
+        x_new = collision.plate_friction(x_new, x_old, x_pred, h, cfg)
         x_new, _ = collision.project_all(x_new, tip, h, cfg)
         x_new = jnp.where(active[:, None], x_new, self._park)
 
         v_new = jnp.where(dt > 0, (x_new - x_old) / jnp.maximum(dt, 1e-6), v)
-        v_new = pbf.xsph(v_new, x_new, active, cand, cfg)
         speed = jnp.sqrt(jnp.sum(v_new * v_new, axis=1, keepdims=True) + 1e-20)
         v_new = v_new * jnp.minimum(1.0, cfg.max_speed_mm_s / speed)
         v_new = jnp.where(active[:, None], v_new, 0.0)

@@ -1,0 +1,94 @@
+"""`python -m diwbench.bench sim`: substeps per second of the deposition simulator over a grid of
+particle-pool sizes and batch sizes (vmap over envs), after warm-up.
+
+Each env prints a straight bead at 1 mm/s with its pool three-quarters full of particles laid
+as a bead around the nozzle (so neighbour lists and the PBF projection do real work), on the
+default 18 mm bed with its 512 x 512 heightfield. One timed call is one move of `substeps`
+substeps; the median over repeats is reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from diwbench.bench.common import device_info, time_call
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--particles", type=int, nargs="+", help="pool sizes (default: 256 1024 4096 on GPU, 256 on CPU)")
+    parser.add_argument("--envs", type=int, nargs="+", help="batch sizes (default: 1 64 256 1024 4096 on GPU, 1 4 16 on CPU)")
+    parser.add_argument("--bed-cells", type=int, default=512, help="heightfield cells per side (default 512)")
+    parser.add_argument("--repeats", type=int, default=5, help="timed calls per cell (median)")
+    parser.add_argument("--max-cells-s", type=float, default=float("inf"),
+                        help="skip the remaining cells once the benchmark has run this long (s)")
+    parser.add_argument("--pipeline", default="particle", choices=["particle", "full"], help="MJX step variant")
+
+
+def initial_bead(config, n: int, start_xy) -> np.ndarray:
+    """n particle positions (n, 3) mm: a bead of 6 x 2 lattice columns along +x from start_xy."""
+    s, r = config.spacing_mm, config.particle_radius_mm
+    per_slice = 12
+    k = np.arange(n)
+    along = k // per_slice
+    across = (k % per_slice) % 6
+    layer = (k % per_slice) // 6
+    x = start_xy[0] - along * s
+    y = start_xy[1] + (across - 2.5) * s
+    z = r + layer * s
+    return np.stack([x, y, z], axis=1).astype(np.float32)
+
+
+def run(args: argparse.Namespace) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from diwbench.sim.config import SimConfig
+    from diwbench.sim.simulator import Simulator
+
+    gpu = jax.devices()[0].platform != "cpu"
+    pools = args.particles or ([256, 1024, 4096] if gpu else [256])
+    batches = args.envs or ([1, 64, 256, 1024, 4096] if gpu else [1, 4, 16])
+    info = device_info()
+    cells = []
+    t_start = time.perf_counter()
+    for p in pools:
+        cfg = SimConfig(pool_size=p, bed_cells=args.bed_cells, mjx_pipeline=args.pipeline).validate()
+        t0 = time.perf_counter()
+        sim = Simulator(cfg)
+        build_s = time.perf_counter() - t0
+        start = np.array([12.0, 9.0, cfg.print_height_mm], np.float32)
+        bead = initial_bead(cfg, int(0.75 * p), start[:2])
+        base = sim.init_with_particles(jax.random.PRNGKey(0), bead, nozzle_pos=start)
+        for e in batches:
+            if time.perf_counter() - t_start > args.max_cells_s:
+                cells.append({"particles": p, "envs": e, "skipped": "time budget"})
+                continue
+            states = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (e,) + x.shape), base)
+            states = states.replace(key=jax.random.split(jax.random.PRNGKey(1), e))
+            targets = jnp.broadcast_to(jnp.asarray(start + np.array([0.315, 0, 0], np.float32)), (e, 3))
+            step = jax.jit(jax.vmap(lambda st, tg: sim.move(st, tg, 1.0, 1.0, 0.12)))
+            t0 = time.perf_counter()
+            try:
+                out = step(states, targets)
+                jax.block_until_ready(out)
+            except Exception as err:  # out of memory at the largest cells: record, go on
+                cells.append({"particles": p, "envs": e, "skipped": f"{type(err).__name__}: {str(err)[:200]}"})
+                continue
+            compile_s = time.perf_counter() - t0
+            sec = time_call(lambda: jax.block_until_ready(step(states, targets)), args.repeats)
+            substeps = e * cfg.substeps / sec
+            cells.append({
+                "particles": p, "envs": e, "device": info["device"],
+                "env_substeps_per_s": substeps, "particle_substeps_per_s": substeps * p,
+                "seconds_per_substep": sec / cfg.substeps, "compile_s": compile_s, "build_s": build_s,
+                "active_particles_after": int(np.asarray(out.active).sum() / e),
+                "neighbor_overflow": int(np.asarray(out.neighbor_overflow).max()),
+            })
+            del out, states
+    return {
+        "benchmark": "sim", **info, "bed_cells": args.bed_cells, "substeps_per_move": SimConfig().substeps,
+        "pipeline": args.pipeline, "cells": cells,
+    }

@@ -1,0 +1,39 @@
+"""Shared small simulators for the simulator tests (CPU-sized: a 6 mm bed, 256 particles)."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from diwbench.sim.config import SimConfig
+from diwbench.sim.printing import MoveTable, dwell_table, move_table, plan_polyline, run_moves
+from diwbench.sim.simulator import Simulator
+
+SMALL = SimConfig(pool_size=256, bed_size_mm=6.0, bed_cells=160)
+
+
+@functools.lru_cache(maxsize=None)
+def small_sim(**overrides) -> Simulator:
+    return Simulator(SMALL.replace(**overrides) if overrides else SMALL)
+
+
+def line_table(sim: Simulator, start, end, feed, flow, settle_s=0.0) -> MoveTable:
+    """Print the line start -> end at `feed` and `flow`, lift 1 mm, settle for `settle_s`."""
+    z = sim.config.print_height_mm
+    a = np.array([*start, z], np.float32)
+    b = np.array([*end, z], np.float32)
+    tg, ex = plan_polyline(np.stack([a, b]), feed, sim.config.gantry_max_accel_mm_s2)
+    table = move_table(tg, feed, ex, flow)
+    lift = b + np.array([0, 0, 1.0], np.float32)
+    table = MoveTable.concat(table, move_table(lift[None], 1.0, 0.0, 0.0))
+    if settle_s > 0:
+        table = MoveTable.concat(table, dwell_table(lift, settle_s))
+    return table
+
+
+def print_line(sim: Simulator, start, end, feed, flow, settle_s=0.0, seed=0):
+    state = jax.jit(sim.init)(jax.random.PRNGKey(seed), jnp.array([*start, sim.config.print_height_mm]))
+    return run_moves(sim, state, line_table(sim, start, end, feed, flow, settle_s), chunk=8)

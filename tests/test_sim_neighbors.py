@@ -1,0 +1,49 @@
+"""The grid neighbour search finds exactly the pairs the dense O(P^2) reference finds."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from diwbench.sim.config import SimConfig
+from diwbench.sim.neighbors import dense_candidates, grid_candidates, pairs_within
+
+CFG = SimConfig(pool_size=400, bed_size_mm=3.0, bed_cells=64)
+
+
+def _random_cloud(seed, n, packing):
+    key = jax.random.PRNGKey(seed)
+    # A dense clump near a corner (boundary cells) plus scattered particles.
+    k1, k2, k3 = jax.random.split(key, 3)
+    s = CFG.spacing_mm
+    clump = jax.random.uniform(k1, (n // 2, 3), minval=0.0, maxval=packing * s) + jnp.array([0.0, 0.0, 0.05])
+    rest = jax.random.uniform(k2, (n - n // 2, 3)) * jnp.array([3.0, 3.0, 1.0])
+    x = jnp.concatenate([clump, rest])
+    active = jax.random.uniform(k3, (n,)) < 0.85
+    return x, active
+
+
+def test_grid_matches_dense_reference():
+    h = CFG.kernel_radius_mm
+    for seed in range(3):
+        x, active = _random_cloud(seed, CFG.pool_size, packing=8.0)
+        cand, overflow = jax.jit(grid_candidates, static_argnums=2)(x, active, CFG)
+        assert int(overflow) == 0
+        grid = np.asarray(pairs_within(x, cand, active, h))
+        dense = np.asarray(dense_candidates(x, active, h))
+        assert dense.sum() > 500  # the test has real neighbours to find
+        np.testing.assert_array_equal(grid, dense)
+
+
+def test_overflow_is_reported_not_hidden():
+    x, active = _random_cloud(0, CFG.pool_size, packing=1.5)  # 200 particles in a tiny box
+    _, overflow = grid_candidates(x, active, CFG)
+    assert int(overflow) > 0
+
+
+def test_inactive_particles_are_never_candidates():
+    x, active = _random_cloud(1, CFG.pool_size, packing=8.0)
+    cand, _ = grid_candidates(x, active, CFG)
+    cand = np.asarray(cand)
+    valid = cand[cand < CFG.pool_size]
+    assert np.all(np.asarray(active)[valid])
+    assert np.all(cand[~np.asarray(active)] == CFG.pool_size)
