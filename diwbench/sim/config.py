@@ -96,6 +96,11 @@ class SimConfig:
     substeps: int = 16
     mjx_pipeline: str = "particle"
 
+    def __post_init__(self):
+        # Accept a preset name for the material: SimConfig(material="low").
+        if not isinstance(self.material, Material):
+            object.__setattr__(self, "material", get_material(self.material))
+
     # ---- derived quantities -----------------------------------------------------------------
     @property
     def spacing_mm(self) -> float:
@@ -129,8 +134,6 @@ class SimConfig:
         return nxy, nxy, nz
 
     def replace(self, **changes) -> "SimConfig":
-        if "material" in changes:
-            changes["material"] = get_material(changes["material"])
         return dataclasses.replace(self, **changes)
 
     def validate(self) -> "SimConfig":
