@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from diwbench.bench.common import device_info, time_call
+from diwbench.bench.common import device_info, time_call, write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -88,7 +88,15 @@ def run(args: argparse.Namespace) -> dict:
                 "neighbor_overflow": int(np.asarray(out.neighbor_overflow).max()),
             })
             del out, states
+            if args.json:  # keep what is measured if a later, larger cell runs out of time
+                write_json(args.json, _result(info, args, cells, partial=True))
+    return _result(info, args, cells, partial=False)
+
+
+def _result(info, args, cells, partial: bool) -> dict:
+    from diwbench.sim.config import SimConfig
+
     return {
         "benchmark": "sim", **info, "bed_cells": args.bed_cells, "substeps_per_move": SimConfig().substeps,
-        "pipeline": args.pipeline, "cells": cells,
+        "pipeline": args.pipeline, "partial": partial, "cells": cells,
     }
