@@ -82,10 +82,3 @@ def position_at(profile: Profile, t) -> tuple[jnp.ndarray, jnp.ndarray]:
         jnp.where(t < profile.t_acc + profile.t_cruise, profile.vp, profile.vp - a_dec * t3),
     )
     return profile.start + profile.direction * s, speed
-
-
-def junction_speed(dir_in, dir_out, feed):
-    """Speed (mm/s) to carry through a corner between unit directions: `feed` when collinear,
-    falling to 0 at a right angle or sharper (scaled by the cosine of the turn)."""
-    cos = jnp.sum(dir_in * dir_out)
-    return feed * jnp.clip(cos, 0.0, 1.0) ** 4

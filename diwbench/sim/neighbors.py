@@ -12,7 +12,6 @@ by distance here: the PBF kernels mask r >= H themselves, every iteration, on mo
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from diwbench.sim.config import SimConfig
@@ -75,5 +74,3 @@ def pairs_within(positions, candidates, active, radius):
     adj = jnp.zeros((p, p + 1), bool).at[jnp.arange(p)[:, None], candidates].max(hit)
     return adj[:, :p] & active[:, None] & active[None, :]
 
-
-grid_candidates_jit = jax.jit(grid_candidates, static_argnums=2)

@@ -59,8 +59,6 @@ def project_density(x, active, candidates, tip, heightfield, config: SimConfig):
     h = config.kernel_radius_mm
     rho0 = rest_density(config)
     eps = config.relaxation
-    p = x.shape[0]
-
     def iteration(x, _):
         d, q2, valid = _pair_geometry(x, candidates, config)
         q = jnp.sqrt(q2 + 1e-12)
@@ -80,5 +78,4 @@ def project_density(x, active, candidates, tip, heightfield, config: SimConfig):
         return jnp.where(active[:, None], x_new, x), None
 
     x, _ = jax.lax.scan(iteration, x, None, length=config.pbf_iterations)
-    del p
     return x
