@@ -54,6 +54,10 @@ def run(args: argparse.Namespace) -> dict:
     info = device_info()
     cells = []
     t_start = time.perf_counter()
+    from rich.console import Console
+
+    console = Console(stderr=True)
+    n_cells, done = len(pools) * len(batches), 0
     for p in pools:
         cfg = SimConfig(pool_size=p, bed_cells=args.bed_cells, mjx_pipeline=args.pipeline).validate()
         t0 = time.perf_counter()
@@ -66,6 +70,8 @@ def run(args: argparse.Namespace) -> dict:
             if time.perf_counter() - t_start > args.max_cells_s:
                 cells.append({"particles": p, "envs": e, "skipped": "time budget"})
                 continue
+            done += 1
+            console.print(f"[dim]cell {done}/{n_cells}: {p} particles x {e} envs (compiling, then timing)[/dim]")
             states = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (e,) + x.shape), base)
             states = states.replace(key=jax.random.split(jax.random.PRNGKey(1), e))
             targets = jnp.broadcast_to(jnp.asarray(start + np.array([0.315, 0, 0], np.float32)), (e, 3))
