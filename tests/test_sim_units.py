@@ -113,7 +113,9 @@ def test_splat_spread_and_plow_conserve_volume():
     assert float(h2.min()) >= 0.0 and float(h2.max()) < float(h.max())
     h3 = hf.plow(h, jnp.array([3.0, 3.0, 0.1]), cfg)
     assert float(hf.volume(h3, cfg)) == pytest.approx(v0, rel=1e-5)
-    assert float(hf.sample(h3, jnp.array([3.0, 3.0]), cfg.cell_mm)) <= 0.1 - cfg.spacing_mm + 1e-6 or float(h3.max()) > 0
+    # under the tip the deposit is cut to one spacing below it (here: to the plate)
+    assert float(hf.sample(h3, jnp.array([3.0, 3.0]), cfg.cell_mm)) <= max(0.1 - cfg.spacing_mm, 0.0) + 1e-6
+    assert float(hf.sample(h, jnp.array([3.0, 3.0]), cfg.cell_mm)) > 0.5  # it was tall before
 
 
 def test_yield_stress_stops_a_paste_but_not_an_ink():
