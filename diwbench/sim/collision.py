@@ -63,7 +63,7 @@ def project_nozzle_radial(x, tip, config: SimConfig):
     return jnp.concatenate([new_xy, x[:, 2:3]], axis=1)
 
 
-def project_all(x, tip, heightfield, config: SimConfig, exit_iterations: int = 3):
+def project_all(x, tip, heightfield, config: SimConfig, exit_iterations: int = 6):
     """All constraints, ending with both holding: surface, then the nozzle along its normal;
     then, for particles the surface pushed back into the nozzle (trapped between the tip and a
     deposit), radial exits alternated with the surface. Each lift next to the tapered wall

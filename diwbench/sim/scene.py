@@ -28,7 +28,7 @@ def build_spec(config: SimConfig) -> mujoco.MjSpec:
     off = mujoco.mjtDisableBit
     spec.option.disableflags = (
         off.mjDSBL_CONSTRAINT | off.mjDSBL_CONTACT | off.mjDSBL_EQUALITY | off.mjDSBL_FRICTIONLOSS
-        | off.mjDSBL_LIMIT | off.mjDSBL_ACTUATION | off.mjDSBL_SPRING | off.mjDSBL_SENSOR
+        | off.mjDSBL_LIMIT | off.mjDSBL_ACTUATION | off.mjDSBL_SENSOR
     )
     half = 0.5 * cfg.bed_size_mm
     world = spec.worldbody
