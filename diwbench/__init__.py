@@ -9,3 +9,18 @@ from diwbench._quiet import quiet_optional_imports as _quiet
 _quiet()
 
 __version__ = "0.1.0"
+
+
+def make(task_id: str, **overrides):
+    """Build a registered task's environment (see `diwbench.registry.make`)."""
+    from diwbench import envs as _envs  # noqa: F401  (registers the tasks with Brax)
+    from diwbench.registry import make as _make
+
+    return _make(task_id, **overrides)
+
+
+def task_ids() -> list[str]:
+    """The registered task ids (`diwbench tasks` lists them with their settings)."""
+    from diwbench.registry import task_ids as _ids
+
+    return _ids()

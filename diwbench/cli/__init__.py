@@ -15,6 +15,9 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("diwbench.cli.demo", "simulate printing the built-in square; write a PNG and a JSON summary"),
     "slice": ("diwbench.cli.slice", "slice a mesh or a built-in shape into target, outline and infill paths"),
+    "tasks": ("diwbench.cli.tasks", "list the registered tasks (ids for diwbench.make)"),
+    "run": ("diwbench.cli.run", "print one slice of a task with a policy and report its metrics"),
+    "calibrate": ("diwbench.cli.calibrate", "calibrate the path-planner baseline's speed for a task"),
 }
 
 

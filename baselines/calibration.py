@@ -1,0 +1,193 @@
+"""Calibration of the path-planner baseline: the constant nozzle speed at which the simulated
+bead is as wide as the path planner assumed (the slices' bead width, 0.6 mm).
+
+At the task's flow Q the bead width falls with speed. We print straight lines (4 mm, or what
+the bed allows) at a few speeds in one vmapped batch with the task's own simulator, let them
+settle for the task's `final_settle_s`, measure the width on cross-sections
+(`diwbench.sim.measure.bead_widths`), fit log w = a + b log v, and solve w(v*) = planned width.
+
+The result is stored per task id in a JSON file (default: `baselines/calibration.json`, shipped;
+`DIWBENCH_CALIBRATION` points elsewhere) together with the settings it depends on (material,
+flow, pool, bed, substeps); `baselines.path_planner` refuses a calibration whose settings do not
+match the environment's.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from diwbench.bench.common import write_json
+from diwbench.sim.measure import bead_widths
+from diwbench.sim.printing import dwell_table, move_table, plan_polyline
+
+DEFAULT_PATH = Path(__file__).resolve().parent / "calibration.json"
+DEFAULT_SPEEDS = (0.6, 1.0, 1.6)
+
+
+def calibration_path() -> Path:
+    """The calibration file in use: $DIWBENCH_CALIBRATION or the shipped one."""
+    return Path(os.environ.get("DIWBENCH_CALIBRATION", DEFAULT_PATH))
+
+
+def signature(env) -> dict[str, Any]:
+    """The settings a calibration depends on."""
+    cfg = env.sim.config
+    return {
+        "material": cfg.material.name, "flow_mm3_s": round(float(env.flow_mm3_s), 6),
+        "pool_size": cfg.pool_size, "bed_size_mm": cfg.bed_size_mm, "bed_cells": cfg.bed_cells,
+        "substeps": cfg.substeps, "bead_width_mm": env.bead_width_mm,
+        "settle_s": env.final_settle_s,
+    }
+
+
+def _line_tables(env, speeds, flows, length_mm):
+    cfg = env.sim.config
+    z = cfg.print_height_mm
+    c = 0.5 * cfg.bed_size_mm
+    a = np.array([c - 0.5 * length_mm, c, z], np.float32)
+    b = np.array([c + 0.5 * length_mm, c, z], np.float32)
+    tables = []
+    for v, q in zip(speeds, flows):
+        tg, ex = plan_polyline(np.stack([a, b]), float(v), cfg.gantry_max_accel_mm_s2)
+        t = move_table(tg, float(v), ex, float(q))
+        lift = b + np.array([0, 0, 1.0], np.float32)
+        rest = move_table(lift[None], 1.0, 0.0, 0.0)
+        settle = dwell_table(lift, max(env.final_settle_s, 0.32))
+        tables.append(jax.tree_util.tree_map(lambda *x: np.concatenate(x), t, rest, settle))
+    n = max(t.target.shape[0] for t in tables)
+    for i, t in enumerate(tables):  # pad with zero-length, zero-duration moves
+        m = t.target.shape[0]
+        if m < n:
+            pad = move_table(np.repeat(t.target[-1:], n - m, 0), 1.0, 0.0, 0.0, 0.0)
+            tables[i] = jax.tree_util.tree_map(lambda *x: np.concatenate(x), t, pad)
+    stacked = jax.tree_util.tree_map(lambda *x: jnp.asarray(np.stack(x)), *tables)
+    return stacked, a, b
+
+
+def measure_widths(env, speeds=DEFAULT_SPEEDS, flows=None, seed: int = 0,
+                   on_progress: Callable[[str], None] | None = None) -> np.ndarray:
+    """Mean settled bead width (mm) of a straight line printed at each of `speeds` (mm/s),
+    with the flows `flows` (mm^3/s; default the env's flow for every line), in one batch."""
+    speeds = [float(v) for v in speeds]
+    flows = [env.flow_mm3_s] * len(speeds) if flows is None else [float(q) for q in flows]
+    if len(flows) != len(speeds):
+        raise ValueError(f"flows: expected {len(speeds)} values (one per speed), got {len(flows)}")
+    cfg = env.sim.config
+    length = min(4.0, cfg.bed_size_mm - 2.0)
+    if length < 2.5:
+        raise ValueError(f"bed_size_mm={cfg.bed_size_mm} is too small for a calibration line")
+    tables, a, b = _line_tables(env, speeds, flows, length)
+    sim = env.sim
+
+    def run(key, table):
+        st = sim._init(key, table.target[0] * 0 + jnp.asarray(a))
+
+        def body(s, mv):
+            return sim.move(s, mv.target, mv.feed, mv.exit_speed, mv.flow, mv.min_duration), None
+
+        st, _ = jax.lax.scan(body, st, table)
+        return sim.deposit(st)
+
+    keys = jax.random.split(jax.random.PRNGKey(seed), len(speeds))
+    if on_progress:
+        on_progress(f"printing {len(speeds)} lines (compiling the simulator first)")
+    deposits = np.asarray(jax.jit(jax.vmap(run))(keys, tables))
+    margin = min(1.0, 0.25 * length)
+    return np.array([bead_widths(d, cfg.cell_mm, a[:2], b[:2], margin_mm=margin).mean() for d in deposits])
+
+
+def fit_power_law(x, widths, planned_width: float, decreasing: bool = True) -> tuple[float, float, float]:
+    """Fit log w = a + b log x and solve for w(x*) = planned_width. Returns (x*, a, b).
+    The width must fall with x (speed) if `decreasing`, else rise (flow)."""
+    lx = np.log(np.asarray(x, float))
+    w = np.log(np.maximum(np.asarray(widths, float), 1e-6))
+    b, a = np.polyfit(lx, w, 1)
+    if (b >= 0) if decreasing else (b <= 0):
+        raise ValueError(f"bead widths {list(widths)} do not {'fall' if decreasing else 'rise'} with {list(x)}; cannot calibrate")
+    return float(np.exp((np.log(planned_width) - a) / b)), float(a), float(b)
+
+
+def flow_for_planned_speed(env, factors=(0.4, 0.6, 0.9), seed: int = 0, on_progress=None) -> dict[str, Any]:
+    """The flow (mm^3/s) at which the bead printed at the env's planned speed is as wide as
+    planned (for task authors: the task specs' `flow_mm3_s`). Lines at `factors` x the
+    volume-based flow."""
+    from diwbench.envs.print_env import planned_flow_mm3_s
+
+    v = env.planned_speed_mm_s
+    q0 = planned_flow_mm3_s(v, env.bead_width_mm, env.sim.config.print_height_mm)
+    flows = [q0 * f for f in factors]
+    widths = measure_widths(env, [v] * len(flows), flows, seed, on_progress)
+    q, a, b = fit_power_law(flows, widths, env.bead_width_mm, decreasing=False)
+    return {"flow_mm3_s": q, "planned_speed_mm_s": v, "flows_mm3_s": flows, "widths_mm": [float(w) for w in widths],
+            "material": env.sim.config.material.name}
+
+
+def calibrate(env, speeds=DEFAULT_SPEEDS, seed: int = 0, on_progress=None) -> dict[str, Any]:
+    """Calibrate the baseline speed for `env`; returns the record stored by `save`."""
+    from diwbench.envs.print_env import MAX_SPEED_MM_S, MIN_SPEED_MM_S
+
+    widths = measure_widths(env, speeds, None, seed, on_progress)
+    v, a, b = fit_power_law(speeds, widths, env.bead_width_mm)
+    clipped = float(np.clip(v, MIN_SPEED_MM_S, MAX_SPEED_MM_S))
+    return {
+        "task_id": env.task_id, "speed_mm_s": clipped, "fitted_speed_mm_s": v,
+        "speeds_mm_s": [float(s) for s in speeds], "widths_mm": [float(w) for w in widths],
+        "fit": {"log_w_intercept": a, "log_w_slope": b},
+        "planned_width_mm": env.bead_width_mm, "signature": signature(env),
+        "device": f"{jax.devices()[0].platform}", "date": datetime.date.today().isoformat(),
+    }
+
+
+def load(path: str | os.PathLike | None = None) -> dict[str, Any]:
+    """All stored calibrations {task_id: record}; {} if the file does not exist."""
+    p = Path(path) if path is not None else calibration_path()
+    if not p.exists():
+        return {}
+    try:
+        data = json.loads(p.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{p}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{p}: expected a JSON object of task id -> calibration")
+    return data
+
+
+def save(record: dict[str, Any], path: str | os.PathLike | None = None) -> Path:
+    """Add or replace `record` (by its task id) in the calibration file; returns the path."""
+    p = Path(path) if path is not None else calibration_path()
+    data = load(p)
+    data[record["task_id"]] = record
+    write_json(str(p), dict(sorted(data.items())))
+    return p
+
+
+def speed_for(env, path: str | os.PathLike | None = None) -> float:
+    """The calibrated baseline speed (mm/s) of `env`'s task; ValueError if there is none or
+    it was made for other settings."""
+    data = load(path)
+    rec = data.get(env.task_id)
+    where = path or calibration_path()
+    if rec is None:
+        for other in data.values():  # a task differing only in noise / dataset / split shares it
+            if other.get("signature") == signature(env):
+                rec = other
+                break
+    if rec is None:
+        raise ValueError(
+            f"no baseline calibration for task {env.task_id!r} in {where}; run "
+            f"`diwbench calibrate --task {env.task_id}`"
+        )
+    if rec.get("signature") != signature(env):
+        raise ValueError(
+            f"the calibration of {env.task_id!r} in {where} was made for {rec.get('signature')}, "
+            f"not for this environment's {signature(env)}; rerun `diwbench calibrate --task {env.task_id}`"
+        )
+    return float(rec["speed_mm_s"])

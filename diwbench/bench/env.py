@@ -1,0 +1,97 @@
+"""`python -m diwbench.bench env`: control steps per second of a task's environment, with
+observations, rewards, metrics and fresh-slice auto-resets, batched over envs.
+
+The env is wrapped as for training (`diwbench.envs.wrappers.wrap_for_training`); actions are
+uniform in [-1, 1]^2. One timed call is a `lax.scan` of `--unroll` steps of all envs; the
+median over repeats is reported (compilation is timed separately).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from diwbench.bench.common import device_info, time_call, write_json
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--task", default="Outline-Noisy-v0", help="task id (default Outline-Noisy-v0)")
+    parser.add_argument("--envs", type=int, nargs="+", default=None,
+                        help="batch sizes (default: 1024 on GPU, 4 on CPU)")
+    parser.add_argument("--unroll", type=int, default=16, help="steps per timed call (default 16)")
+    parser.add_argument("--repeats", type=int, default=3, help="timed calls per batch size (median)")
+    parser.add_argument("--override", nargs="*", default=[], metavar="KEY=VALUE",
+                        help="task overrides, e.g. substeps=8 pool_size=512 (numbers parsed)")
+
+
+def _parse_overrides(items):
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--override {item!r}: expected KEY=VALUE")
+        k, v = item.split("=", 1)
+        for cast in (int, float):
+            try:
+                v = cast(v)
+                break
+            except ValueError:
+                continue
+        out[k] = v
+    return out
+
+
+def run(args: argparse.Namespace) -> dict:
+    import jax
+    import jax.numpy as jnp
+    from rich.console import Console
+
+    import diwbench
+    from diwbench.envs.wrappers import wrap_for_training
+
+    console = Console(stderr=True)
+    gpu = jax.devices()[0].platform != "cpu"
+    batches = args.envs or ([1024] if gpu else [4])
+    env = diwbench.make(args.task, **_parse_overrides(args.override))
+    wrapped = wrap_for_training(env, episode_length=env.episode_limit)
+    info = device_info()
+    cells = []
+    for n in batches:
+        console.print(f"[dim]{args.task}: {n} envs (compiling, then timing)[/dim]")
+        reset = jax.jit(wrapped.reset)
+
+        def unroll(state, key):
+            def body(st, k):
+                act = jax.random.uniform(k, (n, 2), minval=-1.0, maxval=1.0)
+                st = wrapped.step(st, act)
+                return st, (st.reward, st.done)
+
+            return jax.lax.scan(body, state, jax.random.split(key, args.unroll))
+
+        unroll = jax.jit(unroll)
+        t0 = time.perf_counter()
+        state = reset(jax.random.split(jax.random.PRNGKey(0), n))
+        state, (rew, done) = unroll(state, jax.random.PRNGKey(1))
+        jax.block_until_ready(state)
+        compile_s = time.perf_counter() - t0
+        holder = {"state": state, "i": 2}
+
+        def call():
+            holder["state"], out = unroll(holder["state"], jax.random.PRNGKey(holder["i"]))
+            holder["i"] += 1
+            jax.block_until_ready(out)
+
+        sec = time_call(call, args.repeats)
+        steps_per_s = n * args.unroll / sec
+        cells.append({
+            "task": args.task, "envs": n, "device": info["device"], "control_steps_per_s": steps_per_s,
+            "ms_per_batched_step": 1e3 * sec / args.unroll, "compile_s": compile_s,
+            "observations_in_4M_s": 4e6 / steps_per_s,
+            "mean_reward": float(jnp.mean(rew)), "episodes_done_in_first_unroll": int(jnp.sum(done)),
+        })
+        if args.json:
+            write_json(args.json, _result(info, args, env, cells, partial=True))
+    return _result(info, args, env, cells, partial=False)
+
+
+def _result(info, args, env, cells, partial):
+    return {"benchmark": "env", **info, "env": env.describe(), "unroll": args.unroll, "partial": partial, "cells": cells}

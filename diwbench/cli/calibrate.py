@@ -1,0 +1,57 @@
+"""`diwbench calibrate --task ID`: the path-planner baseline's constant speed for a task.
+
+Prints straight lines at a few speeds with the task's simulator and flow, measures the settled
+bead widths, and solves for the speed at which the bead is as wide as the planner assumed
+(see baselines/calibration.py). The result is stored by task id in the calibration file that
+`baselines.path_planner` reads (default: the shipped baselines/calibration.json).
+`--flow` instead reports the flow that gives the planned width at the planned speed (for
+authors of task specs; nothing is stored).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--task", required=True, nargs="+", help="task id(s)")
+    parser.add_argument("--out", default=None, help="calibration file to update (default: $DIWBENCH_CALIBRATION or the shipped one)")
+    parser.add_argument("--speeds", type=float, nargs="+", default=None, help="line speeds (mm/s, default 0.6 1.0 1.6)")
+    parser.add_argument("--flow", action="store_true", help="solve for the task flow at the planned speed instead")
+    parser.add_argument("--json", nargs="?", const="-", metavar="FILE", help="write the results as JSON (no FILE: stdout)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    import diwbench
+    from baselines import calibration
+    from diwbench.bench.common import write_json
+
+    console = Console(stderr=True)
+    results = []
+    for tid in args.task:
+        try:
+            env = diwbench.make(tid)
+            with console.status(f"[bold]{tid}[/bold]: printing calibration lines"):
+                if args.flow:
+                    rec = calibration.flow_for_planned_speed(env)
+                else:
+                    rec = calibration.calibrate(env, speeds=tuple(args.speeds or calibration.DEFAULT_SPEEDS))
+        except ValueError as err:
+            console.print(f"[red]diwbench calibrate: {tid}: {err}[/red]")
+            return 2
+        if args.flow:
+            console.print(f"{tid}: flow {rec['flow_mm3_s']:.5f} mm^3/s gives {env.bead_width_mm} mm at "
+                          f"{rec['planned_speed_mm_s']} mm/s (widths {rec['widths_mm']} at flows {rec['flows_mm3_s']})")
+        else:
+            path = calibration.save(rec, args.out)
+            console.print(f"{tid}: baseline speed {rec['speed_mm_s']:.3f} mm/s (widths {[round(w, 3) for w in rec['widths_mm']]} mm "
+                          f"at {rec['speeds_mm_s']} mm/s); stored in {path}")
+        results.append(dict(rec, task_id=tid))
+    if args.json == "-":
+        print(json.dumps(results, indent=2))
+    elif args.json:
+        write_json(args.json, results)
+    return 0

@@ -1,0 +1,118 @@
+"""`diwbench run`: print one slice of a task with a policy and report the paper's metrics.
+
+    diwbench run --task Outline-v0 --policy baseline --slice 3 --png out/run.png --json
+    diwbench run --task Outline-Noisy-v0 --policy constant:1.2,0.05 --slice 0 --video out/run.mp4
+    diwbench run --task Outline-Noisy-v0 --policy runs/ppo/ --slice 0     # a PPO checkpoint
+
+POLICY: `baseline` (the calibrated path planner), `constant:SPEED_MM_S,OFFSET_MM`, or a
+checkpoint directory of `python -m baselines.brax_ppo`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+from diwbench.bench.common import write_json
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--task", required=True, help="task id (`diwbench tasks` lists them)")
+    parser.add_argument("--policy", default="baseline", help="baseline | constant:SPEED,OFFSET | CHECKPOINT_DIR")
+    parser.add_argument("--slice", type=int, default=0, help="index of the slice in the task's split (default 0)")
+    parser.add_argument("--split", default=None, help="override the task's split (train, held_out, all)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the flow-noise draw")
+    parser.add_argument("--max-steps", type=int, default=None, help="step limit (default: the task's episode_limit)")
+    parser.add_argument("--png", metavar="OUT", help="write target / deposit / under (blue) and over (red) here")
+    parser.add_argument("--video", metavar="OUT", help="write a video of the print (.mp4 or .gif)")
+    parser.add_argument("--json", nargs="?", const="-", metavar="FILE",
+                        help="write the metrics as JSON to FILE (no FILE: to stdout)")
+
+
+def parse_policy(text: str, env):
+    """policy_fn(obs, key) -> actions (batched) for a POLICY argument."""
+    from baselines import path_planner
+
+    if text == "baseline":
+        return path_planner.make_policy(env), {"policy": "baseline"}
+    if text.startswith("constant:"):
+        try:
+            speed, offset = (float(x) for x in text[len("constant:"):].split(","))
+        except ValueError:
+            raise ValueError(f"--policy {text!r}: expected constant:SPEED_MM_S,OFFSET_MM, e.g. constant:1.0,0.0") from None
+        return path_planner.constant_policy(speed, offset), {"policy": "constant", "speed_mm_s": speed, "offset_mm": offset}
+    if os.path.isdir(text):
+        import jax
+
+        from baselines.brax_ppo import load_policy
+
+        single = load_policy(text)
+        return (lambda obs, key=None: jax.vmap(single)(obs)), {"policy": "checkpoint", "checkpoint": os.path.abspath(text)}
+    raise ValueError(f"--policy {text!r}: expected 'baseline', 'constant:SPEED,OFFSET' or an existing checkpoint directory")
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    console = Console(stderr=True)
+    import jax
+
+    import diwbench
+    from diwbench.evaluate import print_slices
+
+    try:
+        overrides = {} if args.split is None else {"split": args.split}
+        env = diwbench.make(args.task, **overrides)
+        if not 0 <= args.slice < env.n_slices:
+            raise ValueError(f"--slice must be in [0, {env.n_slices}) for {args.task} ({env.split}), got {args.slice}")
+        policy, policy_info = parse_policy(args.policy, env)
+    except ValueError as err:
+        console.print(f"[red]diwbench run: {err}[/red]")
+        return 2
+    key = jax.random.PRNGKey(args.seed)
+    limit = args.max_steps or env.episode_limit
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
+                  TextColumn("{task.completed}/{task.total} steps"), TimeElapsedColumn(),
+                  console=console) as progress:
+        bar = progress.add_task("compiling and printing", total=limit)
+        res = print_slices(env, policy, [args.slice], key, max_steps=limit, keep_deposit=True,
+                           on_chunk=lambda t, n, d: progress.update(bar, completed=t, description="printing"))
+        progress.update(bar, completed=limit if res["done"][0] else progress.tasks[0].completed)
+    summary = {
+        "task": args.task, "slice": args.slice, "slice_name": env.slices.names[args.slice] if env.slices.names else "",
+        "split": env.split, "seed": args.seed, **policy_info,
+        **{k: float(res[k][0]) for k in ("average_offset_mm", "under_mm", "over_mm")},
+        "steps": int(res["steps"][0]), "finished": bool(res["done"][0]),
+        "device": f"{jax.devices()[0].platform}",
+    }
+    if env.task == "infill":
+        summary["height_std_um"] = float(res["height_std_um"][0])
+    if args.png:
+        from diwbench.viz import plot_print
+
+        plot_print(res["target"][0], res["deposit"][0], env, res["nozzle_xyz"][0], args.png,
+                   title=f"{args.task} slice {args.slice}, {args.policy}: offset {summary['average_offset_mm']:.3f} mm")
+        summary["png"] = args.png
+    if args.video:
+        from diwbench.viz import write_video
+
+        try:
+            write_video(env, policy, args.slice, key, args.video, max_steps=limit)
+        except (ValueError, RuntimeError) as err:
+            console.print(f"[red]diwbench run: --video: {err}[/red]")
+            return 2
+        summary["video"] = args.video
+    if args.json and args.json != "-":
+        write_json(args.json, summary)
+    if args.json == "-":
+        print(json.dumps(summary, indent=2))
+    else:
+        extra = f", height std {summary['height_std_um']:.1f} um" if "height_std_um" in summary else ""
+        console.print(
+            f"{args.task} slice {args.slice} with {args.policy}: average offset {summary['average_offset_mm']:.4f} mm "
+            f"(under {summary['under_mm']:.4f}, over {summary['over_mm']:.4f}){extra}, {summary['steps']} steps"
+            + ("" if summary["finished"] else " [yellow](not finished within the step limit)[/yellow]")
+        )
+    return 0

@@ -1,0 +1,370 @@
+"""Brax environments of the paper's MDP: print one slice's outline (`OutlineEnv`) or the whole
+slice with its infill (`InfillEnv`), with the deposition simulator of `diwbench.sim`.
+
+One control step (distance-based discretisation, Piovarci et al. 2022):
+  action a in [-1, 1]^2 -> nozzle speed v = 0.2 + (a0 + 1) / 2 * 1.8 mm/s and sideways offset
+  o = 0.315 * a1 mm (left of the print direction); the nozzle moves straight to the point
+  0.315 mm further along the planned path (arc length; corners are cut by the chord), shifted
+  by o, at speed v under the gantry's acceleration limit (`Simulator.move`, `substeps`
+  substeps), extruding the task's flow times the flow-noise factor of this 0.315 mm.
+  A step never runs past the end of a print run; when a run ends the same step then travels
+  (lift, move, lower; no flow) to the start of the next run, in `travel_substeps` substeps.
+  The step that ends the path lifts the nozzle and lets the deposit settle `final_settle_s`.
+Observation: {"pixels/view": (84, 84, 3)} in-situ view (diwbench.envs.observation).
+Reward: the change of the privileged whole-bed score (diwbench.envs.reward) of the deposit
+  (heightfield + particles still moving) divided by one step's bead area (w * 0.315 mm^2), so
+  one step of perfectly placed bead earns about 1.
+Metrics: average_offset_mm, under_mm, over_mm (diwbench.envs.metrics), height_std_um,
+  progress (fraction of the route's arc length), flow_factor.
+
+Everything is pure and jit/vmap-able with static shapes; a batch is `jax.vmap(env.step)`.
+Resets draw a slice uniformly from the environment's split and a fresh flow-noise draw from
+the key; use `diwbench.envs.wrappers.wrap_for_training` (not Brax's AutoResetWrapper, which
+replays one cached first state) so that every episode gets a new slice.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs.base import Env, State
+from flax import struct
+
+from diwbench import noise as flow_noise
+from diwbench.data import SliceBatch, SliceConfig, load_slice_batch
+from diwbench.envs import metrics as metrics_lib
+from diwbench.envs import reward as reward_lib
+from diwbench.envs import route as route_lib
+from diwbench.envs.observation import PIXELS_KEY, pixels_observation
+from diwbench.sim import gantry
+from diwbench.sim.config import SimConfig
+from diwbench.sim.measure import WIDTH_THRESHOLD_MM
+from diwbench.sim.simulator import Simulator
+from diwbench.sim.state import SimState
+
+STEP_MM = 0.315
+MIN_SPEED_MM_S = 0.2
+MAX_SPEED_MM_S = 2.0
+MAX_OFFSET_MM = 0.315
+
+
+@struct.dataclass
+class PrintState:
+    """The environment's pipeline state (one env; batch with vmap).
+
+    sim: SimState of the deposition simulator. slice_index: int32 index into the env's slices.
+    s: arc length (mm) reached along the route. offset: current sideways offset (mm).
+    noise: flow-noise generator state. score: whole-bed score (mm^2) of the last deposit.
+    steps: control steps taken. key: PRNG key of the episode.
+    """
+
+    sim: SimState
+    slice_index: jax.Array
+    s: jax.Array
+    offset: jax.Array
+    noise: flow_noise.FlowNoiseState
+    score: jax.Array
+    steps: jax.Array
+    key: jax.Array
+
+
+def _check_number(name: str, value: Any, lo: float, hi: float, unit: str = "") -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite number in [{lo}, {hi}] {unit}, got {value!r}")
+    if not lo <= value <= hi:
+        raise ValueError(f"{name} must be in [{lo}, {hi}] {unit}, got {value!r}")
+    return float(value)
+
+
+def _check_int(name: str, value: Any, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not lo <= value <= hi:
+        raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
+    return int(value)
+
+
+def planned_flow_mm3_s(speed_mm_s: float, bead_width_mm: float, print_height_mm: float) -> float:
+    """Flow (mm^3/s) that lays a bead of the planned width at `speed` by volume (an elliptical
+    cross-section of the bead width by the nozzle height)."""
+    return float(speed_mm_s * bead_width_mm * print_height_mm * np.pi / 4.0)
+
+
+class PrintEnv(Env):
+    """Print slices with closed-loop speed and offset control (base of Outline/InfillEnv).
+
+    Args (lengths mm, times s; all keyword):
+      sim: SimConfig of the printer and ink (or None for the default), `material` a preset
+        name overriding its material.
+      slices: a SliceBatch to print, or None to build `dataset`/`split` (see
+        `diwbench.data.load_slice_batch`; `dataset_kwargs` go to the dataset). The slices' bed
+        size and resolution must equal the simulator's bed size and heightfield cells.
+      flow_mm3_s: extrusion flow (pressure) of the task; None: the flow that lays the planned
+        bead width at `planned_speed_mm_s`.
+      noise: flow-noise amplitude (0 = off, 1 = as measured; the shipped Burg AR(3) fit).
+      travel_substeps, final_settle_s: see the module docstring.
+      coverage_threshold_mm: a bed pixel counts as covered above this height.
+      std_weight: infill only, weight (mm^2 per mm) of the height-std term of the score.
+      episode_limit: step limit suggested to training wrappers (`episode_length`).
+    """
+
+    task: str = ""
+
+    def __init__(
+        self,
+        *,
+        sim: SimConfig | None = None,
+        material: str | None = None,
+        slices: SliceBatch | None = None,
+        dataset: str = "procedural",
+        split: str = "train",
+        dataset_kwargs: dict | None = None,
+        slice_config: SliceConfig | None = None,
+        flow_mm3_s: float | None = None,
+        planned_speed_mm_s: float = 1.0,
+        noise: float = 0.0,
+        travel_substeps: int = 4,
+        final_settle_s: float = 2.0,
+        coverage_threshold_mm: float = WIDTH_THRESHOLD_MM,
+        height_scale_mm: float = 0.5,
+        std_weight: float = 100.0,
+        episode_limit: int = 1000,
+        task_id: str = "",
+    ):
+        if self.task not in route_lib.TASKS:
+            raise TypeError("use OutlineEnv or InfillEnv (or diwbench.make)")
+        cfg = sim or SimConfig()
+        if not isinstance(cfg, SimConfig):
+            raise ValueError(f"sim must be a SimConfig, got {type(cfg).__name__}")
+        if material is not None:
+            cfg = cfg.replace(material=material)
+        self.sim = Simulator(cfg)
+        cfg = self.sim.config
+        self.task_id = task_id
+        self.planned_speed_mm_s = _check_number("planned_speed_mm_s", planned_speed_mm_s, MIN_SPEED_MM_S, MAX_SPEED_MM_S, "mm/s")
+        self.noise_amplitude = _check_number("noise", noise, 0.0, 10.0)
+        self.travel_substeps = _check_int("travel_substeps", travel_substeps, 1, 256)
+        self.final_settle_s = _check_number("final_settle_s", final_settle_s, 0.0, 600.0, "s")
+        self.coverage_threshold_mm = _check_number("coverage_threshold_mm", coverage_threshold_mm, 1e-4, 1.0, "mm")
+        self.height_scale_mm = _check_number("height_scale_mm", height_scale_mm, 1e-3, 10.0, "mm")
+        self.std_weight = _check_number("std_weight", std_weight, 0.0, 1e6, "mm^2/mm")
+        self.episode_limit = _check_int("episode_limit", episode_limit, 1, 1_000_000)
+        if slices is None:
+            if slice_config is None:
+                slice_config = SliceConfig(bed_size_mm=cfg.bed_size_mm, resolution=cfg.bed_cells,
+                                           print_height_mm=cfg.print_height_mm)
+            slices, report = load_slice_batch(dataset, split=split, config=slice_config, **(dataset_kwargs or {}))
+            self.slice_report = report.summary()
+        else:
+            if not isinstance(slices, SliceBatch):
+                raise ValueError(f"slices must be a SliceBatch, got {type(slices).__name__}")
+            self.slice_report = {"split_id": slices.dataset_id, "built": slices.n_slices}
+        if abs(slices.bed_size_mm - cfg.bed_size_mm) > 1e-6 or slices.resolution != cfg.bed_cells:
+            raise ValueError(
+                f"slices: bed {slices.bed_size_mm} mm at {slices.resolution} px does not match the "
+                f"simulator's sim.bed_size_mm={cfg.bed_size_mm} at sim.bed_cells={cfg.bed_cells}; "
+                f"slice with SliceConfig(bed_size_mm={cfg.bed_size_mm}, resolution={cfg.bed_cells})"
+            )
+        self.slices = slices
+        self.split = split
+        self.bead_width_mm = float(slices.bead_width_mm)
+        self.flow_mm3_s = (
+            planned_flow_mm3_s(self.planned_speed_mm_s, self.bead_width_mm, cfg.print_height_mm)
+            if flow_mm3_s is None else _check_number("flow_mm3_s", flow_mm3_s, 0.0, 10.0, "mm^3/s")
+        )
+        self.routes = route_lib.build_routes(slices, self.task)
+        self.pixel_area_mm2 = reward_lib.pixel_area_mm2(cfg.bed_size_mm, cfg.bed_cells)
+        self.reward_scale = 1.0 / (self.bead_width_mm * STEP_MM)
+        self.noise_params = flow_noise.load_flow_noise(amplitude=self.noise_amplitude)
+        self._lift_mm = 1.0
+
+    # ---- Brax Env interface -------------------------------------------------------------------
+    @property
+    def observation_size(self):
+        return {PIXELS_KEY: (84, 84, 3)}
+
+    @property
+    def action_size(self) -> int:
+        return 2
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    @property
+    def n_slices(self) -> int:
+        return self.slices.n_slices
+
+    def reset(self, rng: jax.Array) -> State:
+        """A new episode: a slice drawn uniformly from the split, a fresh noise draw."""
+        k_slice, k_episode = jax.random.split(rng)
+        index = jax.random.randint(k_slice, (), 0, self.n_slices, dtype=jnp.int32)
+        return self.reset_to(k_episode, index)
+
+    def reset_to(self, rng: jax.Array, slice_index) -> State:
+        """A new episode on slice `slice_index` (int or traced int32); the noise draw and the
+        simulator's randomness come from `rng` only, so two policies given the same rng see the
+        same flow noise."""
+        if isinstance(slice_index, numbers.Integral) and not 0 <= int(slice_index) < self.n_slices:
+            raise ValueError(f"slice_index must be in [0, {self.n_slices}), got {slice_index}")
+        index = jnp.asarray(slice_index, jnp.int32)
+        route = route_lib.take(self.routes, index)
+        k_sim, k_noise, k_ep = jax.random.split(rng, 3)
+        xy, _ = route_lib.point_at(route, route.first_s)
+        nozzle = jnp.concatenate([xy, jnp.array([self.sim.config.print_height_mm])])
+        sim_state = self.sim._init(k_sim, nozzle)
+        pstate = PrintState(
+            sim=sim_state, slice_index=index, s=route.first_s, offset=jnp.zeros(()),
+            noise=self.noise_params.init(k_noise), score=jnp.zeros(()), steps=jnp.zeros((), jnp.int32),
+            key=k_ep,
+        )
+        deposit = self.sim.deposit(sim_state)
+        obs = self._observation(pstate, route, deposit)
+        metrics = self._metrics(pstate, route, deposit, jnp.ones(()))
+        return State(pipeline_state=pstate, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()),
+                     metrics=metrics, info={})
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """One control step (see the module docstring); done envs stay done and do not move."""
+        ps: PrintState = state.pipeline_state
+        cfg = self.sim.config
+        route = route_lib.take(self.routes, ps.slice_index)
+        action = jnp.clip(jnp.nan_to_num(jnp.asarray(action, jnp.float32)), -1.0, 1.0)
+        speed = MIN_SPEED_MM_S + 0.5 * (action[0] + 1.0) * (MAX_SPEED_MM_S - MIN_SPEED_MM_S)
+        offset = MAX_OFFSET_MM * action[1]
+        finished = state.done > 0.5
+
+        i_now = route_lib.segment_after(route, ps.s)
+        run_end = route.run_end[i_now]
+        s_new = jnp.minimum(ps.s + STEP_MM, run_end)
+        travelled = jnp.where(finished, 0.0, s_new - ps.s)
+        xy, d = route_lib.point_at(route, s_new)
+        normal = jnp.array([-d[1], d[0]])
+        target = jnp.concatenate([xy + offset * normal, jnp.array([cfg.print_height_mm])])
+        run_done = s_new >= run_end - 1e-5
+        path_done = s_new >= route.total - 1e-5
+
+        noise_state, factor = self.noise_params.step(ps.noise, STEP_MM)
+        flow = jnp.where(finished, 0.0, self.flow_mm3_s * factor)
+        exit_speed = jnp.where(run_done, 0.0, speed)
+        # A finished env holds still: a zero-length move of no duration.
+        target = jnp.where(finished, ps.sim.nozzle_pos, target)
+        sim_state = self.sim.move(ps.sim, target, speed, exit_speed, flow)
+
+        # Travel to the next run, or settle at the end of the path, or nothing (dt = 0).
+        s_next = jnp.where(run_done & ~path_done, route.next_start[i_now], s_new)
+        next_xy, _ = route_lib.point_at(route, s_next)
+        settle = jnp.where(path_done & ~finished, self.final_settle_s, 0.0)
+        travel = run_done & ~path_done & ~finished
+        sim_state = self._post_phase(sim_state, next_xy, travel, path_done & ~finished, settle)
+
+        deposit = self.sim.deposit(sim_state)
+        score = self._score(route, deposit)
+        reward = jnp.where(finished, 0.0, (score - ps.score) * self.reward_scale)
+        s_after = jnp.where(finished, ps.s, s_next)
+        new_ps = ps.replace(
+            sim=sim_state, s=s_after, offset=jnp.where(travel, 0.0, offset),
+            noise=jax.tree_util.tree_map(lambda a, b: jnp.where(finished, a, b), ps.noise, noise_state),
+            score=score, steps=ps.steps + jnp.where(finished, 0, 1),
+        )
+        obs = self._observation(new_ps, route, deposit)
+        metrics = self._metrics(new_ps, route, deposit, jnp.where(finished, 1.0, factor))
+        done = jnp.where(path_done | finished, 1.0, 0.0)
+        del travelled
+        return state.replace(pipeline_state=new_ps, obs=obs, reward=reward, done=done, metrics=metrics)
+
+    # ---- parts of a step ----------------------------------------------------------------------
+    def _post_phase(self, st: SimState, next_xy, travel, lift_only, settle_s) -> SimState:
+        """Travel (lift, straight move, lower) to `next_xy` if `travel`; lift and dwell
+        `settle_s` if `lift_only`; else no time passes. `travel_substeps` substeps."""
+        cfg = self.sim.config
+        vmax, amax = cfg.gantry_max_speed_mm_s, cfg.gantry_max_accel_mm_s2
+        p0 = st.nozzle_pos
+        up = jnp.array([0.0, 0.0, self._lift_mm])
+        p1 = p0 + up
+        p3 = jnp.concatenate([next_xy, jnp.array([cfg.print_height_mm])])
+        p2 = jnp.where(travel, p3 + up, p1)
+        p3 = jnp.where(travel, p3, p1)
+        zero = jnp.zeros(())
+        legs = [gantry.plan_move(a, b, zero, vmax, zero, vmax, amax) for a, b in ((p0, p1), (p1, p2), (p2, p3))]
+        t_legs = jnp.stack([leg.duration for leg in legs])
+        active = travel | lift_only
+        total = jnp.where(active, jnp.sum(t_legs) + settle_s, 0.0)
+        k = self.travel_substeps
+        dt = total / k
+        bounds = jnp.cumsum(t_legs)
+
+        def tip_at(t):
+            pa, _ = gantry.position_at(legs[0], t)
+            pb, _ = gantry.position_at(legs[1], t - bounds[0])
+            pc, _ = gantry.position_at(legs[2], t - bounds[1])
+            return jnp.where(t < bounds[0], pa, jnp.where(t < bounds[1], pb, pc))
+
+        def body(s, i):
+            tip = jnp.where(active, tip_at((i + 1) * dt), p0)
+            return self.sim.substep(s, tip, 0.0, dt), None
+
+        st, _ = jax.lax.scan(body, st, jnp.arange(k))
+        end = jnp.where(active, p3, p0)
+        return st.replace(nozzle_pos=end, nozzle_speed=jnp.where(active, 0.0, st.nozzle_speed))
+
+    def _coverage(self, deposit):
+        return reward_lib.coverage(deposit, self.coverage_threshold_mm)
+
+    def _target(self, route):
+        return route.target.astype(jnp.float32)
+
+    def _score(self, route, deposit):
+        C = self._coverage(deposit)
+        T = self._target(route)
+        if self.task == "infill":
+            return reward_lib.infill_score(C, T, deposit, self.pixel_area_mm2, std_weight=self.std_weight)
+        return reward_lib.outline_score(C, T, self.pixel_area_mm2)
+
+    def _observation(self, ps: PrintState, route, deposit):
+        heading = route_lib.heading_at(route, ps.s)
+        threshold = self.coverage_threshold_mm if self.task == "outline" else None
+        return pixels_observation(
+            deposit, self._target(route), route.path.astype(jnp.float32), ps.sim.nozzle_pos[:2],
+            heading, bed_size_mm=self.sim.config.bed_size_mm, height_threshold_mm=threshold,
+            height_scale_mm=self.height_scale_mm,
+        )
+
+    def _metrics(self, ps: PrintState, route, deposit, factor) -> dict[str, jax.Array]:
+        C = self._coverage(deposit)
+        T = self._target(route)
+        out = metrics_lib.average_offset(C, T, route.outline_length, self.pixel_area_mm2)
+        out["height_std_um"] = metrics_lib.height_std_um(deposit, C, T)
+        span = jnp.maximum(route.total - route.first_s, 1e-6)
+        out["progress"] = jnp.clip((ps.s - route.first_s) / span, 0.0, 1.0)
+        out["flow_factor"] = jnp.asarray(factor, jnp.float32)
+        return {k: jnp.asarray(v, jnp.float32) for k, v in out.items()}
+
+    def describe(self) -> dict[str, Any]:
+        """A JSON-ready description of the environment (for run records)."""
+        cfg = self.sim.config
+        return {
+            "task_id": self.task_id, "task": self.task, "material": cfg.material.name,
+            "noise": self.noise_amplitude, "flow_mm3_s": self.flow_mm3_s,
+            "planned_speed_mm_s": self.planned_speed_mm_s, "bead_width_mm": self.bead_width_mm,
+            "n_slices": self.n_slices, "split": self.split, "slices": self.slice_report.get("split_id"),
+            "pool_size": cfg.pool_size, "bed_size_mm": cfg.bed_size_mm, "bed_cells": cfg.bed_cells,
+            "substeps": cfg.substeps, "travel_substeps": self.travel_substeps,
+            "final_settle_s": self.final_settle_s, "episode_limit": self.episode_limit,
+        }
+
+
+class OutlineEnv(PrintEnv):
+    """Print the slice's outline rings; target = the one-bead band inside the boundary."""
+
+    task = "outline"
+
+
+class InfillEnv(PrintEnv):
+    """Print the whole slice (outline, then zig-zag infill); target = the filled slice, with
+    the height-std term in the score."""
+
+    task = "infill"

@@ -1,0 +1,102 @@
+"""Print slices with a policy and collect the paper's metrics (batched over slices).
+
+    results = print_slices(env, policy_fn, [0, 1, 2], jax.random.PRNGKey(0))
+    results["average_offset_mm"]   # (3,) per slice
+
+`policy_fn(obs, key) -> actions` takes a batch of observations ({"pixels/view": (N, 84, 84,
+3)}) and returns (N, 2) actions in [-1, 1]. Each slice's episode key is
+`fold_in(key, slice_index)`, so two policies evaluated with the same key see the same flow
+noise on each slice (a paired comparison).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+METRICS = ("average_offset_mm", "under_mm", "over_mm", "height_std_um")
+
+
+def episode_keys(key: jax.Array, slice_indices) -> jax.Array:
+    """(N, 2) episode keys, one per slice index: fold_in(key, index)."""
+    idx = jnp.asarray(slice_indices, jnp.int32)
+    return jax.vmap(lambda i: jax.random.fold_in(key, i))(idx)
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled(env, policy_fn, chunk: int):
+    reset = jax.jit(jax.vmap(env.reset_to))
+
+    def run_chunk(state, key):
+        def body(carry, k):
+            st = carry
+            act = policy_fn(st.obs, k)
+            st = jax.vmap(env.step)(st, act)
+            return st, (st.pipeline_state.sim.nozzle_pos, st.done)
+
+        return jax.lax.scan(body, state, jax.random.split(key, chunk))
+
+    return reset, jax.jit(run_chunk)
+
+
+def print_slices(
+    env,
+    policy_fn: Callable,
+    slice_indices: Sequence[int],
+    key: jax.Array,
+    *,
+    max_steps: int | None = None,
+    chunk: int = 8,
+    on_chunk: Callable[[int, int, int], None] | None = None,
+    keep_deposit: bool = False,
+) -> dict[str, np.ndarray]:
+    """Print each slice of `slice_indices` once with `policy_fn` (all in one batch).
+
+    Returns per-slice arrays: the final METRICS, "steps" (control steps until done),
+    "done" (finished within `max_steps`, default env.episode_limit), "slice_index", and
+    "nozzle_xyz" (N, T, 3) mm, the nozzle after every step; with `keep_deposit`, also
+    "deposit" (N, R, R) mm heights and "target" (N, R, R). `on_chunk(steps, max_steps,
+    n_done)` reports progress.
+    """
+    idx = np.asarray(slice_indices, np.int32).reshape(-1)
+    if idx.size == 0:
+        raise ValueError("slice_indices: expected at least one slice index")
+    if idx.min() < 0 or idx.max() >= env.n_slices:
+        raise ValueError(f"slice_indices must be in [0, {env.n_slices}), got {idx.tolist()}")
+    limit = int(max_steps or env.episode_limit)
+    reset, run_chunk = _compiled(env, policy_fn, int(chunk))
+    state = reset(episode_keys(key, idx), jnp.asarray(idx))
+    steps = np.zeros(len(idx), np.int32)
+    path = []
+    done_before = np.zeros(len(idx), bool)
+    k = jax.random.fold_in(key, 2**20)
+    t = 0
+    while t < limit:
+        k, kc = jax.random.split(k)
+        state, (pos, done) = run_chunk(state, kc)
+        done = np.asarray(done) > 0.5  # (chunk, N)
+        path.append(np.asarray(pos).transpose(1, 0, 2))
+        for j in range(done.shape[0]):
+            newly = done[j] & ~done_before
+            steps[newly] = t + j + 1
+            done_before |= done[j]
+        t += done.shape[0]
+        if on_chunk is not None:
+            on_chunk(min(t, limit), limit, int(done_before.sum()))
+        if done_before.all():
+            break
+    steps[~done_before] = t
+    out = {name: np.asarray(state.metrics[name]) for name in METRICS}
+    out["steps"] = steps
+    out["done"] = done_before
+    out["slice_index"] = idx
+    nozzle = np.concatenate(path, axis=1)
+    out["nozzle_xyz"] = nozzle
+    if keep_deposit:
+        out["deposit"] = np.asarray(jax.vmap(env.sim.deposit)(state.pipeline_state.sim))
+        out["target"] = np.asarray(env.routes.target[jnp.asarray(idx)])
+    return out
