@@ -7,4 +7,6 @@ defining `add_arguments(parser)` and `run(args) -> dict`.
 BENCHMARKS: dict[str, tuple[str, str]] = {
     "sim": ("diwbench.bench.sim", "substeps/s of the deposition simulator over pool and batch sizes"),
     "slice": ("diwbench.bench.slice", "slicing time per slice"),
+    "env": ("diwbench.bench.env", "control steps/s of a task's environment (observations, rewards, resets)"),
+    "policy": ("diwbench.bench.policy", "latency (p50/p99 ms) of a trained PPO policy on one observation"),
 }

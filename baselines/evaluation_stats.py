@@ -1,0 +1,100 @@
+"""Paired comparison of a controller against the baseline over the same slices.
+
+Each slice is printed by the baseline (constant path planner) and by the controller under the
+same flow-noise draws, so the per-slice results are paired; the paper (Piovarci et al. 2022)
+reports the per-slice improvement of the average offset, baseline minus controller, in mm
+(positive: the controller printed closer to the target).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Sequence
+
+import numpy as np
+
+
+def paired_improvement(baseline: Sequence[float], policy: Sequence[float]) -> dict[str, Any]:
+    """Statistics of improvement = baseline - policy over paired slices (lower is better).
+
+    baseline, policy: per-slice values (n,), e.g. average offset in mm, same slice order.
+    Returns mean/median/std of the improvement, the fraction of slices improved (strictly),
+    both means, and the paired t-test (scipy.stats.ttest_rel): t, two-sided p, and the
+    one-sided p of "the policy is lower than the baseline". Undefined entries (n < 2, or
+    every difference equal) are NaN.
+    """
+    from scipy import stats
+
+    b = np.asarray(baseline, dtype=np.float64).reshape(-1)
+    p = np.asarray(policy, dtype=np.float64).reshape(-1)
+    if b.shape != p.shape:
+        raise ValueError(f"baseline and policy must have the same number of slices, got {b.size} and {p.size}")
+    if b.size == 0:
+        raise ValueError("baseline and policy are empty: need at least one slice")
+    if not (np.all(np.isfinite(b)) and np.all(np.isfinite(p))):
+        raise ValueError("baseline and policy must be finite")
+    d = b - p
+    n = int(d.size)
+    nan = float("nan")
+    if n >= 2 and np.ptp(d) > 0:
+        two = stats.ttest_rel(b, p)
+        one = stats.ttest_rel(b, p, alternative="greater")
+        t, p_two, p_one = float(two.statistic), float(two.pvalue), float(one.pvalue)
+    else:
+        t = p_two = p_one = nan
+    return {
+        "n": n,
+        "mean_baseline": float(b.mean()),
+        "mean_policy": float(p.mean()),
+        "mean_improvement": float(d.mean()),
+        "median_improvement": float(np.median(d)),
+        "std_improvement": float(d.std(ddof=1)) if n >= 2 else nan,
+        "fraction_improved": float(np.mean(d > 0)),
+        "t": t,
+        "df": n - 1,
+        "p_two_sided": p_two,
+        "p_one_sided": p_one,
+    }
+
+
+def json_safe(obj: Any) -> Any:
+    """`obj` with non-finite floats replaced by None (strict JSON has no NaN/Infinity)."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(float(obj)) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def plot_improvement(improvement_mm: Sequence[float], path: str, title: str = "", labels: Sequence[str] | None = None) -> None:
+    """Bar chart of the per-slice improvement (mm), one bar per slice sorted descending, as
+    in the paper's figure: bars above zero are slices the controller printed better. PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    d = np.asarray(improvement_mm, dtype=np.float64).reshape(-1)
+    order = np.argsort(-d)
+    fig, ax = plt.subplots(figsize=(max(4.0, 0.12 * d.size + 2.0), 3.2), dpi=120)
+    colors = np.where(d[order] > 0, "#2b8cbe", "#e34a33")
+    ax.bar(np.arange(d.size), d[order], color=colors, width=0.85)
+    ax.axhline(0.0, color="k", lw=0.8)
+    if labels is not None and d.size <= 40:
+        ax.set_xticks(np.arange(d.size))
+        ax.set_xticklabels([str(labels[i]) for i in order], rotation=90, fontsize=6)
+    else:
+        ax.set_xticks([])
+    ax.set_xlabel("slice (sorted)")
+    ax.set_ylabel("improvement of average offset (mm)")
+    if title:
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

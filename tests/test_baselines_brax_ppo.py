@@ -1,0 +1,282 @@
+"""baselines.brax_ppo: annealing plan, config checks, a tiny end-to-end run on Outline-Tiny-v0
+(train, checkpoint round trip, eval on two slices, policy latency benchmark), and a two-device
+run with resume on a small fake pixel env (in a subprocess, so that XLA can be told to make two
+host devices before jax starts)."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import glob
+import json
+import math
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import Env, State
+
+from baselines import brax_ppo
+from baselines.brax_ppo import LinearLR, PPOConfig, plan_segments
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+REPO = os.path.dirname(HERE)
+
+
+class FakePixelEnv(Env):
+    """A cheap pixel env with the diwbench interface: a bright blob at a per-slice target,
+    reward -|action - target|, done after `episode_limit` steps."""
+
+    def __init__(self, size: int = 16, episode_limit: int = 8, n_slices: int = 4):
+        self.size, self.episode_limit, self.n_slices = size, episode_limit, n_slices
+
+    @property
+    def observation_size(self):
+        return {"pixels/view": (self.size, self.size, 3)}
+
+    @property
+    def action_size(self):
+        return 2
+
+    @property
+    def backend(self):
+        return "fake"
+
+    def _obs(self, target):
+        g = (jnp.arange(self.size) + 0.5) / self.size * 2 - 1
+        img = jnp.exp(-((g[None, :] - target[0]) ** 2 + (g[:, None] - target[1]) ** 2) / 0.1)
+        return {"pixels/view": jnp.stack([img, img, img], -1).astype(jnp.float32)}
+
+    def reset_to(self, rng, slice_index):
+        target = jnp.stack([jnp.cos(slice_index * 1.3), jnp.sin(slice_index * 1.3)]) * 0.7
+        return State(pipeline_state=None, obs=self._obs(target), reward=jnp.zeros(()), done=jnp.zeros(()),
+                     metrics={"average_offset_mm": jnp.zeros(())}, info={"target": target, "t": jnp.zeros(())})
+
+    def reset(self, rng):
+        return self.reset_to(rng, jax.random.randint(rng, (), 0, self.n_slices))
+
+    def step(self, state, action):
+        err = jnp.mean(jnp.abs(action - state.info["target"]))
+        t = state.info["t"] + 1
+        done = (t >= self.episode_limit).astype(jnp.float32)
+        return state.replace(reward=-err, done=done, metrics={**state.metrics, "average_offset_mm": err},
+                             info={**state.info, "t": t})
+
+
+# unit ----------------------------------------------------------------------------------------
+
+
+def test_paper_defaults():
+    c = PPOConfig(task="Outline-v0")
+    assert c.num_timesteps == 4_000_000 and c.discounting == 0.99
+    assert c.learning_rate == 3e-4 and c.entropy_cost == 0.01
+    assert c.conv_channels == (32, 64, 64) and c.conv_kernels == (8, 4, 3) and c.conv_strides == (4, 2, 1)
+    assert c.hidden_sizes == (512,)
+
+
+def test_network_is_mnih_2015():
+    """Conv 32x8x8/4, 64x4x4/2, 64x3x3/1 (VALID: 84 -> 20 -> 9 -> 7), flatten 3136, dense 512."""
+    net = brax_ppo.network_factory(PPOConfig(task="x"))({"pixels/view": (84, 84, 3)}, 2)
+    shapes = [a.shape for a in jax.tree_util.tree_leaves(jax.eval_shape(net.policy_network.init, jax.random.PRNGKey(0)))]
+    kernels = [s for s in shapes if len(s) == 4]
+    dense = [s for s in shapes if len(s) == 2]
+    assert sorted(kernels) == sorted([(8, 8, 3, 32), (4, 4, 32, 64), (3, 3, 64, 64)])
+    assert sorted(dense) == sorted([(3136, 512), (512, 4)])  # 4 = mean and scale of 2 actions
+    vshapes = jax.eval_shape(net.value_network.init, jax.random.PRNGKey(0))
+    assert sorted(s.shape for s in jax.tree_util.tree_leaves(vshapes) if s.ndim == 2) == sorted([(3136, 512), (512, 1)])
+
+
+def test_segments_anneal_entropy_linearly():
+    c = PPOConfig(task="x", num_timesteps=1000, batch_size=4, unroll_length=5, num_minibatches=5,
+                  num_envs=4, anneal_segments=4)  # 100 steps per training step, 10 training steps
+    segs = plan_segments(c)
+    total = segs[-1]["start_step"] + segs[-1]["steps"]
+    assert total == 1000 and len(segs) == 4
+    assert [s["training_steps"] for s in segs] == [3, 3, 2, 2]
+    mids = [s["start_step"] + s["steps"] / 2 for s in segs]
+    np.testing.assert_allclose([s["entropy_cost"] for s in segs], [0.01 * (1 - m / total) for m in mids])
+    assert all(a["entropy_cost"] > b["entropy_cost"] for a, b in zip(segs, segs[1:]))
+    # fewer training steps than segments: one segment per training step
+    assert len(plan_segments(PPOConfig(task="x", num_timesteps=150, batch_size=4, unroll_length=5,
+                                       num_minibatches=5, num_envs=4, anneal_segments=10))) == 2
+    # resume plans: what is left after 300 steps (the end of segment 0)
+    legs = brax_ppo._legs(segs, 300)
+    assert [leg["leg_start"] for leg in legs] == [300, 600, 800]
+
+
+def test_linear_lr_schedule():
+    lr = LinearLR(3e-4, start_step=500, total_steps=1000, steps_per_update=10)
+    assert float(lr) == pytest.approx(1.5e-4)  # what Brax logs: the rate at the leg's start
+    assert float(lr(0)) == pytest.approx(1.5e-4)
+    assert float(lr(25)) == pytest.approx(3e-4 * 0.25)
+    assert float(lr(100)) == 0.0 and lr.at(2000) == 0.0
+    import optax
+
+    opt = optax.adam(lr)  # Brax's own optimizer takes it as a schedule
+    state = opt.init(jnp.zeros(2))
+    upd, _ = opt.update(jnp.ones(2), state)
+    np.testing.assert_allclose(np.asarray(upd), -1.5e-4, rtol=1e-3)
+
+
+def test_config_errors_name_the_argument():
+    with pytest.raises(ValueError, match=r"num_envs \(6\) must be divisible by the number of local devices \(4\)"):
+        PPOConfig(task="x", num_envs=6, batch_size=8).validate(device_count=4)
+    with pytest.raises(ValueError, match="batch_size"):
+        PPOConfig(task="x", num_envs=4, batch_size=6).validate(device_count=4)
+    with pytest.raises(ValueError, match="num_minibatches"):
+        PPOConfig(task="x", num_envs=16, batch_size=4, num_minibatches=2).validate()
+    with pytest.raises(ValueError, match="conv_kernels"):
+        PPOConfig(task="x", conv_kernels=(8, 4)).validate()
+    with pytest.raises(ValueError, match="discounting"):
+        PPOConfig(task="x", discounting=1.5).validate()
+
+
+def test_cli_train_is_the_default_subcommand():
+    _, a = brax_ppo.parse_args(["--task", "Outline-v0", "--num-envs", "8", "--hidden", "64,32"])
+    assert a.command == "train" and a.task == "Outline-v0" and a.num_envs == 8 and a.hidden == (64, 32)
+    _, e = brax_ppo.parse_args(["eval", "--checkpoint", "d", "--split", "heldout", "--json", "o.json"])
+    assert e.command == "eval" and e.checkpoint == "d" and e.json == "o.json"
+
+
+# end to end on Outline-Tiny-v0 -----------------------------------------------------------------
+
+TINY = dict(
+    task="Outline-Tiny-v0", num_timesteps=128, num_envs=4, unroll_length=8, batch_size=8, num_minibatches=2,
+    num_updates_per_batch=1, anneal_segments=1, conv_channels=(4,), conv_kernels=(8,), conv_strides=(8,),
+    hidden_sizes=(16,), env_overrides={"pool_size": 64, "substeps": 4, "travel_substeps": 2, "episode_limit": 12},
+)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("ppo_tiny"))
+    cfg = PPOConfig(**TINY)
+    summary, params = brax_ppo.train_with_params(cfg, out, progress=False)
+    return out, cfg, summary, params
+
+
+def test_tiny_training_run_dir(tiny_run):
+    out, cfg, summary, _ = tiny_run
+    assert summary["total_steps"] == 128 and summary["devices"] == jax.local_device_count()
+    losses = {k: v for k, v in summary["final_metrics"].items() if k.endswith("_loss")}
+    assert {"training/policy_loss", "training/v_loss", "training/entropy_loss", "training/total_loss"} <= set(losses)
+    assert all(math.isfinite(v) for v in losses.values()), losses
+    with open(os.path.join(out, "config.json")) as f:
+        config = json.load(f)
+    assert config["task"] == "Outline-Tiny-v0" and config["hyperparameters"]["num_envs"] == 4
+    assert config["devices"]["local_device_count"] == jax.local_device_count()
+    assert "jax" in config["versions"] and "brax" in config["versions"]
+    assert config["observation_size"] == {"pixels/view": [84, 84, 3]}
+    with open(os.path.join(out, "progress.csv")) as f:
+        rows = list(csv.DictReader(f))
+    assert rows and int(rows[-1]["step"]) == 128 and "entropy_cost" in rows[0]
+    assert glob.glob(os.path.join(out, "tensorboard", "events.out.tfevents.*"))
+    assert os.path.getsize(os.path.join(out, "training_curve.png")) > 1000
+    assert summary["checkpoint"].startswith(os.path.join(out, "checkpoints"))
+
+
+def test_tiny_checkpoint_loads_to_the_trained_actions(tiny_run):
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    out, cfg, summary, params = tiny_run
+    obs = {"pixels/view": jax.random.uniform(jax.random.PRNGKey(5), (2, 84, 84, 3))}
+    net = brax_ppo.network_factory(cfg)({"pixels/view": (84, 84, 3)}, 2)
+    expected, _ = ppo_networks.make_inference_fn(net)(params, deterministic=True)(obs, jax.random.PRNGKey(0))
+    policy = brax_ppo.load_policy(out)
+    assert policy.step == 128
+    for i in range(2):
+        a = policy(jax.tree_util.tree_map(lambda x: np.asarray(x[i]), obs))
+        assert a.shape == (2,) and bool(jnp.all(jnp.abs(a) <= 1.0))
+        np.testing.assert_allclose(np.asarray(a), np.asarray(expected[i]), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(policy.batched(obs, jax.random.PRNGKey(1))), np.asarray(expected),
+                               rtol=1e-5, atol=1e-6)
+
+
+def test_tiny_eval_two_slices(tiny_run, tmp_path):
+    from baselines.path_planner import constant_policy
+
+    out, cfg, _, _ = tiny_run
+    png = str(tmp_path / "improvement.png")
+    # the tiny task has no baseline calibration: a constant 1 mm/s path planner
+    res = brax_ppo.evaluate(out, split="all", max_slices=2, png=png, baseline_fn=constant_policy(1.0))
+    assert res["n_slices"] == 2 and res["split"] == "all" and res["checkpoint_step"] == 128
+    sl = res["slices"]
+    b, p = np.array(sl["baseline_average_offset_mm"]), np.array(sl["policy_average_offset_mm"])
+    assert b.shape == p.shape == (2,) and np.all(np.isfinite(b)) and np.all(np.isfinite(p))
+    np.testing.assert_allclose(sl["improvement_mm"], b - p)
+    assert res["average_offset"]["n"] == 2
+    assert res["average_offset"]["mean_improvement"] == pytest.approx(float(np.mean(b - p)))
+    assert os.path.getsize(png) > 1000
+    from baselines.evaluation_stats import json_safe
+
+    json.dumps(json_safe(res), allow_nan=False)
+
+
+def test_policy_latency_benchmark(tiny_run):
+    from diwbench.bench import BENCHMARKS
+    from diwbench.bench import policy as bench_policy
+
+    assert BENCHMARKS["policy"][0] == "diwbench.bench.policy"
+    out, _, _, _ = tiny_run
+    res = bench_policy.run(argparse.Namespace(checkpoint=out, repeats=20, warmup=2, stochastic=False, json=None))
+    assert res["benchmark"] == "policy" and res["checkpoint_step"] == 128
+    assert 0 < res["p50_ms"] <= res["p99_ms"] and res["device_only"]["calls"] == 20
+
+
+# two devices, resume (fake env) ----------------------------------------------------------------
+
+
+def _two_device_script(out: str) -> str:
+    code = textwrap.dedent(f"""
+        import csv, json, os, sys
+        sys.path.insert(0, {HERE!r})
+        import jax
+        assert jax.local_device_count() == 2, jax.devices()
+        from test_baselines_brax_ppo import FakePixelEnv
+        from baselines import brax_ppo
+        from baselines.brax_ppo import PPOConfig
+        small = dict(task="fake", num_envs=4, unroll_length=4, batch_size=4, num_minibatches=2,
+                     num_updates_per_batch=1, conv_channels=(4,), conv_kernels=(4,), conv_strides=(4,),
+                     hidden_sizes=(8,))
+        try:
+            PPOConfig(**{{**small, "num_envs": 3, "batch_size": 3}}).validate(jax.local_device_count())
+            raise SystemExit("no error for 3 envs on 2 devices")
+        except ValueError as e:
+            assert "num_envs (3) must be divisible" in str(e), e
+        cfg = PPOConfig(num_timesteps=64, anneal_segments=2, **small)
+        out = {out!r}
+        # a run cut short after its first segment (its checkpoint written) ...
+        all_legs = brax_ppo._legs
+        brax_ppo._legs = lambda segments, done: all_legs(segments, done)[:1]
+        s = brax_ppo.train(cfg, out, env=FakePixelEnv(), progress=False)
+        brax_ppo._legs = all_legs
+        assert s["devices"] == 2 and s["total_steps"] == 64 and s["checkpoint_step"] == 32, s
+        assert json.load(open(os.path.join(out, "config.json")))["devices"]["local_device_count"] == 2
+        # ... resumed: only the second segment runs, from the first one's checkpoint
+        r = brax_ppo.train(PPOConfig(task="ignored"), out, resume=True, env=FakePixelEnv(), progress=False)
+        assert r["resumed_from_step"] == 32 and r["steps_this_call"] == 32 and r["checkpoint_step"] == 64, r
+        assert r["task"] == "fake"
+        legs = sorted(os.listdir(os.path.join(out, "checkpoints")))
+        assert legs == ["leg_000000000000", "leg_000000000032"], legs
+        rows = list(csv.DictReader(open(os.path.join(out, "progress.csv"))))
+        entropy = {{x["step"]: float(x["entropy_cost"]) for x in rows}}
+        assert entropy == {{"32": 0.0075, "64": 0.0025}}, entropy  # 0.01 (1 - midpoint / 64)
+        p = brax_ppo.load_policy(out)
+        a = p({{"pixels/view": jax.numpy.zeros((16, 16, 3))}})
+        assert a.shape == (2,)
+        print("OK")
+    """)
+    return code
+
+
+def test_two_devices_and_resume(tmp_path):
+    out = str(tmp_path / "run")
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    r = subprocess.run([sys.executable, "-c", _two_device_script(out)], cwd=REPO, env=env, capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0 and "OK" in r.stdout, (r.stdout[-2000:], r.stderr[-4000:])
