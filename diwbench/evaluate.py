@@ -36,7 +36,7 @@ def _compiled(env, policy_fn, chunk: int):
             st = carry
             act = policy_fn(st.obs, k)
             st = jax.vmap(env.step)(st, act)
-            return st, (st.pipeline_state.sim.nozzle_pos, st.done)
+            return st, (st.pipeline_state.sim.nozzle_pos, st.done, st.reward)
 
         return jax.lax.scan(body, state, jax.random.split(key, chunk))
 
@@ -57,6 +57,7 @@ def print_slices(
     """Print each slice of `slice_indices` once with `policy_fn` (all in one batch).
 
     Returns per-slice arrays: the final METRICS, "steps" (control steps until done),
+    "return" (sum of rewards), "score" (final whole-bed score in reward units),
     "done" (finished within `max_steps`, default env.episode_limit), "slice_index", and
     "nozzle_xyz" (N, T, 3) mm, the nozzle after every step; with `keep_deposit`, also
     "deposit" (N, R, R) mm heights and "target" (N, R, R). `on_chunk(steps, max_steps,
@@ -71,14 +72,16 @@ def print_slices(
     reset, run_chunk = _compiled(env, policy_fn, int(chunk))
     state = reset(episode_keys(key, idx), jnp.asarray(idx))
     steps = np.zeros(len(idx), np.int32)
+    ret = np.zeros(len(idx), np.float64)
     path = []
     done_before = np.zeros(len(idx), bool)
     k = jax.random.fold_in(key, 2**20)
     t = 0
     while t < limit:
         k, kc = jax.random.split(k)
-        state, (pos, done) = run_chunk(state, kc)
+        state, (pos, done, rew) = run_chunk(state, kc)
         done = np.asarray(done) > 0.5  # (chunk, N)
+        ret += np.asarray(rew, np.float64).sum(axis=0)
         path.append(np.asarray(pos).transpose(1, 0, 2))
         for j in range(done.shape[0]):
             newly = done[j] & ~done_before
@@ -92,6 +95,8 @@ def print_slices(
     steps[~done_before] = t
     out = {name: np.asarray(state.metrics[name]) for name in METRICS}
     out["steps"] = steps
+    out["return"] = ret
+    out["score"] = np.asarray(state.pipeline_state.score) * env.reward_scale
     out["done"] = done_before
     out["slice_index"] = idx
     nozzle = np.concatenate(path, axis=1)

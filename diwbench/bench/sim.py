@@ -25,6 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-cells-s", type=float, default=float("inf"),
                         help="skip the remaining cells once the benchmark has run this long (s)")
     parser.add_argument("--pipeline", default="particle", choices=["particle", "full"], help="MJX step variant")
+    parser.add_argument("--breakdown", action="store_true",
+                        help="also time each stage of one substep (at the first pool size and batch size)")
 
 
 def initial_bead(config, n: int, start_xy) -> np.ndarray:
@@ -93,10 +95,49 @@ def run(args: argparse.Namespace) -> dict:
                 "active_particles_after": int(np.asarray(out.active).sum() / e),
                 "neighbor_overflow": int(np.asarray(out.neighbor_overflow).max()),
             })
+            if args.breakdown and not any("stages_ms" in c for c in cells):
+                console.print("[dim]timing the stages of one substep[/dim]")
+                cells[-1]["stages_ms"] = stage_times(sim, states, start, args.repeats)
             del out, states
             if args.json:  # keep what is measured if a later, larger cell runs out of time
                 write_json(args.json, _result(info, args, cells, partial=True))
     return _result(info, args, cells, partial=False)
+
+
+def stage_times(sim, states, tip, repeats: int) -> dict:
+    """Median ms of each stage of `Simulator.substep` for a batch of states (vmapped), dt 0.02 s."""
+    import jax
+    import jax.numpy as jnp
+
+    from diwbench.sim import collision, emitter, heightfield as hf, neighbors, pbf
+
+    cfg = sim.config
+    tip = jnp.asarray(tip)
+    dt = 0.02
+    model = sim.mjx_model.tree_replace({"opt.timestep": jnp.asarray(dt)})
+
+    def cand(st):
+        return neighbors.grid_candidates(st.positions, st.active, cfg)[0]
+
+    stages = {
+        "bake": lambda st: sim._bake(st.positions, st.velocities, st.active, st.age, st.heightfield, tip)[0],
+        "spread": lambda st: hf.spread(st.heightfield, jnp.asarray(dt), cfg),
+        "plow": lambda st: hf.plow(st.heightfield, tip, cfg),
+        "emit": lambda st: emitter.emit(st.key, st.positions, st.velocities, st.active, st.age, st.emit_carry,
+                                        st.emit_slot, tip, 0.12, dt, cfg)[0],
+        "mjx_step": lambda st: sim._mjx_step(model, st.data.replace(mocap_pos=tip[None])).qpos,
+        "neighbor_grid": cand,
+        "pbf_projection_incl_grid": lambda st: pbf.project_density(st.positions, st.active, cand(st), tip, st.heightfield, cfg),
+        "collisions": lambda st: collision.project_all(
+            collision.plate_friction(st.positions, st.positions, st.positions, st.heightfield, cfg), tip, st.heightfield, cfg)[0],
+        "deposit_splat": lambda st: sim.deposit(st),
+    }
+    out = {}
+    for name, fn in stages.items():
+        f = jax.jit(jax.vmap(fn))
+        jax.block_until_ready(f(states))
+        out[name] = 1e3 * time_call(lambda: jax.block_until_ready(f(states)), repeats)
+    return out
 
 
 def _result(info, args, cells, partial: bool) -> dict:

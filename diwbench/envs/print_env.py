@@ -272,7 +272,7 @@ class PrintEnv(Env):
         )
         obs = self._observation(new_ps, route, deposit)
         metrics = self._metrics(new_ps, route, deposit, jnp.where(finished, 1.0, factor))
-        done = jnp.where(path_done | finished, 1.0, 0.0)
+        done = jnp.asarray(path_done | finished, jnp.float32)
         del travelled
         return state.replace(pipeline_state=new_ps, obs=obs, reward=reward, done=done, metrics=metrics)
 

@@ -1,0 +1,182 @@
+"""The Brax environments on the CPU-sized task (Outline-Tiny-v0: a 6 mm bed, 3 mm squares).
+
+Compiled functions are shared across the tests of this module (compiling a step takes ~20 s).
+"""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import diwbench
+from baselines import path_planner
+from diwbench.envs import route as route_lib
+from diwbench.envs.observation import PIXELS_KEY, mask_bounds
+from diwbench.envs.wrappers import wrap_for_training
+from diwbench.evaluate import print_slices
+
+TASK = "Outline-Tiny-Noisy-v0"
+
+
+@functools.lru_cache(maxsize=None)
+def env():
+    return diwbench.make(TASK)
+
+
+@functools.lru_cache(maxsize=None)
+def jit_fns():
+    e = env()
+    return jax.jit(e.reset_to), jax.jit(e.step)
+
+
+@functools.lru_cache(maxsize=None)
+def baseline_and_max_speed():
+    """Slice 0 printed twice in one batch: env 0 by the calibrated baseline, env 1 at 2 mm/s.
+    Both get the same flow noise (same episode key)."""
+    e = env()
+    base = path_planner.action_for(path_planner.calibration.speed_for(e))
+    fast = path_planner.action_for(2.0)
+
+    def policy(obs, key):
+        return jnp.stack([base, fast])
+
+    return print_slices(e, policy, [0, 0], jax.random.PRNGKey(3))
+
+
+def test_baseline_run_of_the_square_gives_a_finite_offset_and_finishes():
+    res = baseline_and_max_speed()
+    assert res["done"].all()
+    off = res["average_offset_mm"][0]
+    assert np.isfinite(off) and 0.0 < off < 0.3  # a bead on target: well under one bead width
+    assert res["average_offset_mm"][0] == pytest.approx(res["under_mm"][0] + res["over_mm"][0], rel=1e-5)
+    # 2.5 mm square, outline 0.3 mm inside: 7.6 mm of path in 0.315 mm steps
+    assert res["steps"][0] == int(np.ceil(7.6 / 0.315))
+
+
+def test_under_deposition_rises_when_speed_is_forced_to_maximum():
+    res = baseline_and_max_speed()
+    assert res["under_mm"][1] > res["under_mm"][0] + 0.02
+    assert res["average_offset_mm"][1] > res["average_offset_mm"][0]
+
+
+def test_reward_deltas_sum_to_the_final_score():
+    res = baseline_and_max_speed()
+    # the empty bed scores 0, so the rewards telescope to the final score
+    np.testing.assert_allclose(res["return"], res["score"], rtol=1e-4, atol=1e-3)
+    assert res["return"][0] > res["return"][1]  # the calibrated bead covers more target
+
+
+def test_observation_turns_a_path_heading_plus_y_horizontal_and_masks_the_centre():
+    e = env()
+    reset, _ = jit_fns()
+    st = reset(jax.random.PRNGKey(0), 0)
+    route = route_lib.take(e.routes, 0)
+    # the middle of the square's right edge, printed heading +y (the outline runs CCW)
+    ends = np.asarray(route.end) - np.asarray(route.start)
+    i = int(np.flatnonzero((np.abs(ends[:, 0]) < 1e-6) & (ends[:, 1] > 1.0))[0])
+    s_mid = 0.5 * float(route.s0[i] + route.s1[i])
+    xy, _ = route_lib.point_at(route, jnp.asarray(s_mid))
+    ps = st.pipeline_state
+    sim = ps.sim.replace(nozzle_pos=ps.sim.nozzle_pos.at[:2].set(xy))
+    # a deposit behind the nozzle only: a bead along the edge up to the nozzle
+    cfg = e.sim.config
+    ys = np.arange(float(route.start[i][1]), float(xy[1]), 0.05)
+    pts = np.stack([np.full_like(ys, float(xy[0])), ys], 1)
+    from diwbench.sim import heightfield as hf
+
+    sim = sim.replace(heightfield=hf.splat(sim.heightfield, jnp.asarray(pts), jnp.full(len(ys), 20.0), cfg))
+    ps = ps.replace(sim=sim, s=jnp.asarray(s_mid))
+    view = np.asarray(jax.jit(lambda p: e._observation(p, route, e.sim.deposit(p.sim)))(ps)[PIXELS_KEY])
+    assert view.shape == (84, 84, 3) and view.dtype == np.float32
+    lo, hi = mask_bounds(84, 1 / 7)
+    assert (view[lo:hi, lo:hi] == 0).all() and view[lo - 1, lo, 2] > 0.5  # only the centre is masked
+    path = view[..., 2] > 0.5
+    near = np.r_[lo - 18:lo, hi:hi + 18]  # within 0.75 mm of the nozzle, left and right of the mask
+    # a horizontal band through the centre row: on there, off 1 mm (24 px) above and below
+    assert path[42, near].all()
+    assert not path[42 - 24, near].any() and not path[42 + 24, near].any()
+    # the deposit lies behind the nozzle (columns left of the centre), none ahead
+    height = view[..., 0]
+    assert height[42, lo - 18:lo].min() > 0.5 and height[42, hi:].max() == 0.0
+
+
+def test_same_key_same_result_and_another_key_another_noise_draw():
+    reset, step = jit_fns()
+    a = path_planner.action_for(1.2, 0.1)
+
+    def run(seed):
+        st = reset(jax.random.PRNGKey(seed), 1)
+        for _ in range(2):
+            st = step(st, a)
+        return st
+
+    s1, s2, s3 = run(5), run(5), run(6)
+    for x, y in zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(s2)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert float(s1.metrics["flow_factor"]) != float(s3.metrics["flow_factor"])
+
+
+@functools.lru_cache(maxsize=None)
+def wrapped_fns():
+    """Brax-style batch (VmapWrapper inside), episodes truncated after 2 steps."""
+    wrapped = wrap_for_training(env(), episode_length=2)
+    return jax.jit(wrapped.reset), jax.jit(wrapped.step)
+
+
+def test_jit_and_vmap_on_four_envs():
+    reset, step = wrapped_fns()
+    st = reset(jax.random.split(jax.random.PRNGKey(0), 4))
+    st = step(st, jnp.zeros((4, 2)))
+    assert st.obs[PIXELS_KEY].shape == (4, 84, 84, 3)
+    assert st.reward.shape == (4,) and st.done.shape == (4,)
+    assert st.reward.dtype == jnp.float32
+    for name in ("average_offset_mm", "under_mm", "over_mm", "height_std_um", "progress"):
+        assert st.metrics[name].shape == (4,) and np.isfinite(np.asarray(st.metrics[name])).all()
+    assert np.asarray(st.pipeline_state.slice_index).shape == (4,)
+
+
+def test_auto_reset_draws_a_fresh_slice_and_noise_per_episode():
+    reset, step = wrapped_fns()
+    n = 4
+    st = reset(jax.random.split(jax.random.PRNGKey(1), n))
+    seen_slices = [np.asarray(st.pipeline_state.slice_index)]
+    seen_noise = [np.asarray(st.pipeline_state.noise.hist[..., 0])]
+    for _ in range(3):  # episodes end every 2 steps (truncation)
+        st = step(st, jnp.zeros((n, 2)))
+        st = step(st, jnp.zeros((n, 2)))
+        seen_slices.append(np.asarray(st.pipeline_state.slice_index))
+        seen_noise.append(np.asarray(st.pipeline_state.noise.hist[..., 0]))
+        assert (np.asarray(st.pipeline_state.steps) == 0).all()  # every env restarted
+    slices = np.stack(seen_slices)  # (episodes, envs)
+    noise = np.stack(seen_noise)
+    # Brax's AutoResetWrapper would repeat episode 0's slice and noise in every episode
+    assert any(len(set(slices[:, j])) > 1 for j in range(n))
+    assert all(len(set(noise[:, j].tolist())) == noise.shape[0] for j in range(n))
+
+
+def test_unknown_task_and_bad_overrides_give_clear_errors():
+    with pytest.raises(ValueError, match="unknown task id 'Outline-Nosy-v0'.*Outline-Noisy-v0"):
+        diwbench.make("Outline-Nosy-v0")
+    with pytest.raises(ValueError, match="unknown override 'nosie'"):
+        diwbench.make("Outline-Tiny-v0", nosie=1.0)
+    with pytest.raises(ValueError, match="noise must be in"):
+        diwbench.make("Outline-Tiny-v0", noise=-1.0)
+    with pytest.raises(ValueError, match="pool_size"):
+        diwbench.make("Outline-Tiny-v0", pool_size=0)
+    with pytest.raises(ValueError, match="does not match the simulator"):
+        diwbench.make("Outline-Tiny-v0", bed_cells=200)
+    with pytest.raises(ValueError, match="slice_index must be in"):
+        env().reset_to(jax.random.PRNGKey(0), 99)
+
+
+def test_every_task_is_registered_with_brax():
+    import brax.envs
+
+    e = brax.envs.get_environment("diwbench/Outline-Tiny-v0")
+    assert type(e).__name__ == "OutlineEnv" and e.action_size == 2
+    assert e.observation_size == {PIXELS_KEY: (84, 84, 3)}
+    ids = diwbench.task_ids()
+    for tid in ("Outline-v0", "Outline-Noisy-v0", "Infill-Noisy-v0", "Outline-Low-v0", "Infill-High-v0"):
+        assert tid in ids
