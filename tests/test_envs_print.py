@@ -93,13 +93,14 @@ def test_observation_turns_a_path_heading_plus_y_horizontal_and_masks_the_centre
     lo, hi = mask_bounds(84, 1 / 7)
     assert (view[lo:hi, lo:hi] == 0).all() and view[lo - 1, lo, 2] > 0.5  # only the centre is masked
     path = view[..., 2] > 0.5
-    near = np.r_[lo - 18:lo, hi:hi + 18]  # within 0.75 mm of the nozzle, left and right of the mask
-    # a horizontal band through the centre row: on there, off 1 mm (24 px) above and below
+    near = np.r_[lo - 8:lo, hi:hi + 8]  # within 0.58 mm of the nozzle, left and right of the mask
+    # a horizontal band (0.6 mm wide) through the centre row: on there, off 0.58 mm (14 px)
+    # above and below it
     assert path[42, near].all()
-    assert not path[42 - 24, near].any() and not path[42 + 24, near].any()
+    assert not path[42 - 14, near].any() and not path[42 + 14, near].any()
     # the deposit lies behind the nozzle (columns left of the centre), none ahead
     height = view[..., 0]
-    assert height[42, lo - 18:lo].min() > 0.5 and height[42, hi:].max() == 0.0
+    assert height[42, lo - 8:lo].min() > 0.5 and height[42, hi:].max() == 0.0
 
 
 def test_same_key_same_result_and_another_key_another_noise_draw():
@@ -165,8 +166,13 @@ def test_unknown_task_and_bad_overrides_give_clear_errors():
         diwbench.make("Outline-Tiny-v0", noise=-1.0)
     with pytest.raises(ValueError, match="pool_size"):
         diwbench.make("Outline-Tiny-v0", pool_size=0)
-    with pytest.raises(ValueError, match="does not match the simulator"):
-        diwbench.make("Outline-Tiny-v0", bed_cells=200)
+    from diwbench.data import SliceConfig, build_slice, procedural_spec, stack_slices
+    from diwbench.envs import OutlineEnv
+    from diwbench.sim.config import SimConfig
+
+    coarse = stack_slices([build_slice(procedural_spec("square:3"), SliceConfig(bed_size_mm=6.0, resolution=120))])
+    with pytest.raises(ValueError, match="does not match the simulator's sim.bed_size_mm=6.0 at sim.bed_cells=160"):
+        OutlineEnv(sim=SimConfig(pool_size=64, bed_size_mm=6.0, bed_cells=160), slices=coarse)
     with pytest.raises(ValueError, match="slice_index must be in"):
         env().reset_to(jax.random.PRNGKey(0), 99)
 
