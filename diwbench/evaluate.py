@@ -69,7 +69,11 @@ def print_slices(
     if idx.min() < 0 or idx.max() >= env.n_slices:
         raise ValueError(f"slice_indices must be in [0, {env.n_slices}), got {idx.tolist()}")
     limit = int(max_steps or env.episode_limit)
-    reset, run_chunk = _compiled(env, policy_fn, int(chunk))
+    if limit < 1:
+        raise ValueError(f"max_steps must be >= 1, got {limit}")
+    # the largest chunk <= `chunk` that divides the limit, so exactly `limit` steps run at most
+    chunk = max(c for c in range(1, min(int(chunk), limit) + 1) if limit % c == 0)
+    reset, run_chunk = _compiled(env, policy_fn, chunk)
     state = reset(episode_keys(key, idx), jnp.asarray(idx))
     steps = np.zeros(len(idx), np.int32)
     ret = np.zeros(len(idx), np.float64)

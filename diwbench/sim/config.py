@@ -62,6 +62,9 @@ class SimConfig:
       than bake_max_age_s; at most max_bake_per_substep per substep.
     Spreading: at most max_spread_iterations explicit thin-film sub-steps per substep (as many
       as stability needs; 0 switches spreading off).
+    spread_interval: within a move the heightfield spreads every `spread_interval` substeps by
+      that many substeps' time (the film moves over seconds; a substep is ~0.01-0.1 s).
+      Must divide `substeps`.
     substeps: substeps per move (each env's dt = move duration / substeps; see docs).
     mjx_pipeline: 'particle' (MJX's stages without the unused O(nbody x nv) Cartesian-force
       accumulation; see diwbench.sim.mjx_step) or 'full' (`mjx.step` itself).
@@ -93,6 +96,7 @@ class SimConfig:
     bake_clearance_mm: float = 0.15
     max_bake_per_substep: int = 24
     max_spread_iterations: int = 16
+    spread_interval: int = 4
     substeps: int = 16
     mjx_pipeline: str = "particle"
 
@@ -148,6 +152,11 @@ class SimConfig:
         _check_int("max_bake_per_substep", self.max_bake_per_substep, 1, 4096)
         _check_int("max_spread_iterations", self.max_spread_iterations, 0, 1024)
         _check_int("substeps", self.substeps, 1, 10000)
+        _check_int("spread_interval", self.spread_interval, 1, self.substeps)
+        if self.substeps % self.spread_interval:
+            raise ValueError(
+                f"spread_interval must divide substeps={self.substeps}, got {self.spread_interval}"
+            )
         if self.mjx_pipeline not in ("particle", "full"):
             raise ValueError(f"mjx_pipeline must be 'particle' or 'full', got {self.mjx_pipeline!r}")
         _check_range("bed_size_mm", self.bed_size_mm, 1.0, 1000.0, "mm")

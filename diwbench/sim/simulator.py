@@ -104,8 +104,12 @@ class Simulator:
         return jax.jit(place)
 
     # ---- one substep -------------------------------------------------------------------------
-    def substep(self, state: SimState, tip, flow, dt) -> SimState:
-        """Advance by dt (s) with the nozzle tip at `tip` (3,) mm and flow Q (mm^3/s)."""
+    def substep(self, state: SimState, tip, flow, dt, spread=None) -> SimState:
+        """Advance by dt (s) with the nozzle tip at `tip` (3,) mm and flow Q (mm^3/s).
+
+        spread: None spreads the heightfield by dt; a bool (static, or an unbatched traced
+        scalar such as a scan index test) spreads it by `spread_interval` * dt or not at all.
+        """
         cfg = self.config
         tip = jnp.asarray(tip, jnp.float32)
         dt = jnp.asarray(dt, jnp.float32)
@@ -117,7 +121,10 @@ class Simulator:
             h, active, n_baked = self._bake(x, v, active, age, h, tip)
         else:
             n_baked = jnp.zeros((), jnp.int32)
-        h = hf.spread(h, dt, cfg)
+        if spread is None:
+            h = hf.spread(h, dt, cfg)
+        else:
+            h = jax.lax.cond(spread, lambda a: hf.spread(a, dt * cfg.spread_interval, cfg), lambda a: a, h)
         h = hf.plow(h, tip, cfg)
         x, v, active, age, carry, slot, n_emit = emitter.emit(
             k_emit, x, v, active, age, state.emit_carry, state.emit_slot, tip, flow, dt, cfg
@@ -190,9 +197,11 @@ class Simulator:
         k_sub = cfg.substeps
         dt = jnp.maximum(prof.duration, jnp.asarray(min_duration, jnp.float32)) / k_sub
 
+        every = cfg.spread_interval
+
         def body(st, k):
             tip, speed = gantry.position_at(prof, (k + 1) * dt)
-            st = self.substep(st, tip, flow, dt)
+            st = self.substep(st, tip, flow, dt, spread=(k + 1) % every == 0)
             return st.replace(nozzle_speed=speed), None
 
         state, _ = jax.lax.scan(body, state, jnp.arange(k_sub))
