@@ -28,7 +28,7 @@ def episode_keys(key: jax.Array, slice_indices) -> jax.Array:
 
 
 @functools.lru_cache(maxsize=8)
-def _compiled(env, policy_fn, chunk: int):
+def _compiled(env, policy_fn, chunk: int, record: bool):
     reset = jax.jit(jax.vmap(env.reset_to))
 
     def run_chunk(state, key):
@@ -36,7 +36,11 @@ def _compiled(env, policy_fn, chunk: int):
             st = carry
             act = policy_fn(st.obs, k)
             st = jax.vmap(env.step)(st, act)
-            return st, (st.pipeline_state.sim.nozzle_pos, st.done, st.reward)
+            frames = ()
+            if record:
+                deposit = jax.vmap(env.sim.deposit)(st.pipeline_state.sim)
+                frames = (deposit > env.coverage_threshold_mm, st.obs["pixels/view"].astype(jnp.float16))
+            return st, (st.pipeline_state.sim.nozzle_pos, st.done, st.reward, frames)
 
         return jax.lax.scan(body, state, jax.random.split(key, chunk))
 
@@ -53,6 +57,7 @@ def print_slices(
     chunk: int = 8,
     on_chunk: Callable[[int, int, int], None] | None = None,
     keep_deposit: bool = False,
+    record: bool = False,
 ) -> dict[str, np.ndarray]:
     """Print each slice of `slice_indices` once with `policy_fn` (all in one batch).
 
@@ -60,8 +65,9 @@ def print_slices(
     "return" (sum of rewards), "score" (final whole-bed score in reward units),
     "done" (finished within `max_steps`, default env.episode_limit), "slice_index", and
     "nozzle_xyz" (N, T, 3) mm, the nozzle after every step; with `keep_deposit`, also
-    "deposit" (N, R, R) mm heights and "target" (N, R, R). `on_chunk(steps, max_steps,
-    n_done)` reports progress.
+    "deposit" (N, R, R) mm heights and "target" (N, R, R); with `record`, per-step frames
+    "coverage_frames" (N, T, R, R) bool and "view_frames" (N, T, 84, 84, 3) float16 (for
+    videos; host memory grows with T). `on_chunk(steps, max_steps, n_done)` reports progress.
     """
     idx = np.asarray(slice_indices, np.int32).reshape(-1)
     if idx.size == 0:
@@ -73,17 +79,21 @@ def print_slices(
         raise ValueError(f"max_steps must be >= 1, got {limit}")
     # the largest chunk <= `chunk` that divides the limit, so exactly `limit` steps run at most
     chunk = max(c for c in range(1, min(int(chunk), limit) + 1) if limit % c == 0)
-    reset, run_chunk = _compiled(env, policy_fn, chunk)
+    reset, run_chunk = _compiled(env, policy_fn, chunk, bool(record))
     state = reset(episode_keys(key, idx), jnp.asarray(idx))
     steps = np.zeros(len(idx), np.int32)
     ret = np.zeros(len(idx), np.float64)
     path = []
+    cover, views = [], []
     done_before = np.zeros(len(idx), bool)
     k = jax.random.fold_in(key, 2**20)
     t = 0
     while t < limit:
         k, kc = jax.random.split(k)
-        state, (pos, done, rew) = run_chunk(state, kc)
+        state, (pos, done, rew, frames) = run_chunk(state, kc)
+        if record:
+            cover.append(np.asarray(frames[0]).swapaxes(0, 1))
+            views.append(np.asarray(frames[1]).swapaxes(0, 1))
         done = np.asarray(done) > 0.5  # (chunk, N)
         ret += np.asarray(rew, np.float64).sum(axis=0)
         path.append(np.asarray(pos).transpose(1, 0, 2))
@@ -105,6 +115,9 @@ def print_slices(
     out["slice_index"] = idx
     nozzle = np.concatenate(path, axis=1)
     out["nozzle_xyz"] = nozzle
+    if record:
+        out["coverage_frames"] = np.concatenate(cover, axis=1)
+        out["view_frames"] = np.concatenate(views, axis=1)
     if keep_deposit:
         out["deposit"] = np.asarray(jax.vmap(env.sim.deposit)(state.pipeline_state.sim))
         out["target"] = np.asarray(env.routes.target[jnp.asarray(idx)])

@@ -80,42 +80,30 @@ def _to_rgb8(img: np.ndarray, size: int) -> np.ndarray:
     return (np.clip(img[rows][:, cols], 0, 1) * 255).astype(np.uint8)
 
 
-def write_video(env, policy_fn, slice_index: int, key, path: str, max_steps: int | None = None,
-                fps: int = 12, size: int = 336) -> None:
-    """Print one slice and write a video: the error map of the bed so far (left) and the
-    policy's 84 x 84 observation (right), one frame per control step. `.mp4` needs
+def write_video(env, result: dict, index: int, path: str, fps: int = 12, size: int = 336) -> None:
+    """Write a video of one print recorded by `print_slices(..., record=True)` (`index` into
+    its batch): the error map of the bed so far (left) and the policy's 84 x 84 observation
+    (right), one frame per control step until the print finished. `.mp4` needs
     imageio-ffmpeg (a dependency of diwbench), `.gif` only Pillow."""
     import imageio.v2 as imageio
-    import jax
-
-    from diwbench.evaluate import episode_keys
 
     if not path.endswith((".mp4", ".gif")):
         raise ValueError(f"{path}: expected a .mp4 or .gif file name")
-    k = episode_keys(key, [slice_index])[0]
-    state = jax.jit(env.reset_to)(k, slice_index)
-    step = jax.jit(env.step)
-    deposit_fn = jax.jit(env.sim.deposit)
-    target = np.asarray(env.routes.target[slice_index])
+    target = np.asarray(result["target"][index]) > 0
     bed = env.sim.config.bed_size_mm
     x0, x1, y0, y1 = _bounds(target, bed)
     res = target.shape[0]
     i0, i1 = int(x0 / bed * res), int(np.ceil(x1 / bed * res))
     j0, j1 = int(y0 / bed * res), int(np.ceil(y1 / bed * res))
+    n = int(result["steps"][index])
     frames = []
-    pk = jax.random.fold_in(key, 7)
-    for t in range(int(max_steps or env.episode_limit)):
-        pk, sub = jax.random.split(pk)
-        obs = jax.tree_util.tree_map(lambda a: a[None], state.obs)
-        action = policy_fn(obs, sub)[0]
-        state = step(state, action)
-        dep = np.asarray(deposit_fn(state.pipeline_state.sim))
-        emap = error_map(target, dep, env.coverage_threshold_mm)[j0:j1, i0:i1]
-        view = np.asarray(state.obs["pixels/view"])
-        frames.append(np.concatenate([_to_rgb8(emap, size), _to_rgb8(view, size)], axis=1))
-        if float(state.done) > 0.5:
-            break
+    for cover, view in zip(result["coverage_frames"][index][:n], result["view_frames"][index][:n]):
+        emap = error_map(target, cover, 0.5)[j0:j1, i0:i1]
+        frames.append(np.concatenate([_to_rgb8(emap, size), _to_rgb8(np.asarray(view, np.float32), size)], axis=1))
     try:
-        imageio.mimsave(path, frames, fps=fps) if path.endswith(".mp4") else imageio.mimsave(path, frames, duration=1.0 / fps)
+        if path.endswith(".mp4"):
+            imageio.mimsave(path, frames, fps=fps, macro_block_size=8)
+        else:
+            imageio.mimsave(path, frames, duration=1.0 / fps)
     except (ImportError, ValueError) as exc:  # no ffmpeg backend
         raise RuntimeError(f"could not write {path} ({exc}); install imageio-ffmpeg or write a .gif") from None

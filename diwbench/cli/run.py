@@ -77,7 +77,10 @@ def run(args: argparse.Namespace) -> int:
                   TextColumn("{task.completed}/{task.total} steps"), TimeElapsedColumn(),
                   console=console) as progress:
         bar = progress.add_task("compiling and printing", total=limit)
-        res = print_slices(env, policy, [args.slice], key, max_steps=limit, keep_deposit=True,
+        if args.video and not args.video.endswith((".mp4", ".gif")):
+            console.print(f"[red]diwbench run: --video {args.video}: expected a .mp4 or .gif file name[/red]")
+            return 2
+        res = print_slices(env, policy, [args.slice], key, max_steps=limit, keep_deposit=True, record=bool(args.video),
                            on_chunk=lambda t, n, d: progress.update(bar, completed=t, description="printing"))
         progress.update(bar, completed=limit if res["done"][0] else progress.tasks[0].completed)
     summary = {
@@ -99,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
         from diwbench.viz import write_video
 
         try:
-            write_video(env, policy, args.slice, key, args.video, max_steps=limit)
+            write_video(env, res, 0, args.video)
         except (ValueError, RuntimeError) as err:
             console.print(f"[red]diwbench run: --video: {err}[/red]")
             return 2

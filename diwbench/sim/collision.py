@@ -5,6 +5,7 @@ paper's form, with q_c the closest point on the nozzle surface and n_c its outwa
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from diwbench.sim import heightfield as hf
@@ -71,7 +72,11 @@ def project_all(x, tip, heightfield, config: SimConfig, exit_iterations: int = 6
     x, _ = project_surface(x, heightfield, config)
     x = project_nozzle(x, tip, config)
     x, touching = project_surface(x, heightfield, config)
-    for _ in range(exit_iterations):
-        x = project_nozzle_radial(x, tip, config)
-        x, touching = project_surface(x, heightfield, config)
-    return x, touching
+
+    # A loop, not an unrolled chain: XLA fused the unrolled chain into one expression and
+    # recomputed its shared terms (7.6 ms against 0.9 ms for 4 x 256 particles on the CPU).
+    def exit_once(_, carry):
+        x, _ = carry
+        return project_surface(project_nozzle_radial(x, tip, config), heightfield, config)
+
+    return jax.lax.fori_loop(0, exit_iterations, exit_once, (x, touching))
