@@ -47,3 +47,21 @@ def test_inactive_particles_are_never_candidates():
     valid = cand[cand < CFG.pool_size]
     assert np.all(np.asarray(active)[valid])
     assert np.all(cand[~np.asarray(active)] == CFG.pool_size)
+
+
+def test_compacted_lists_keep_every_pair_within_the_kernel():
+    from diwbench.sim.neighbors import compact_candidates
+
+    h = CFG.kernel_radius_mm
+    for seed in range(2):
+        x, active = _random_cloud(seed, CFG.pool_size, packing=8.0)
+        cand, _ = grid_candidates(x, active, CFG)
+        compact, overflow = jax.jit(compact_candidates, static_argnums=2)(x, cand, CFG)
+        assert compact.shape == (CFG.pool_size, CFG.max_neighbors) and int(overflow) == 0
+        np.testing.assert_array_equal(np.asarray(pairs_within(x, compact, active, h)),
+                                      np.asarray(dense_candidates(x, active, h)))
+    # too many close neighbours for the list: reported, not hidden
+    x, active = _random_cloud(0, CFG.pool_size, packing=1.5)
+    cand, _ = grid_candidates(x, active, CFG.replace(neighbors_per_row=64))
+    _, overflow = compact_candidates(x, cand, CFG)
+    assert int(overflow) > 0

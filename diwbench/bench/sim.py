@@ -117,7 +117,8 @@ def stage_times(sim, states, tip, repeats: int) -> dict:
     model = sim.mjx_model.tree_replace({"opt.timestep": jnp.asarray(dt)})
 
     def cand(st):
-        return neighbors.grid_candidates(st.positions, st.active, cfg)[0]
+        grid = neighbors.grid_candidates(st.positions, st.active, cfg)[0]
+        return neighbors.compact_candidates(st.positions, grid, cfg)[0]
 
     stages = {
         "bake": lambda st: sim._bake(st.positions, st.velocities, st.active, st.age, st.heightfield, tip)[0],
@@ -126,7 +127,7 @@ def stage_times(sim, states, tip, repeats: int) -> dict:
         "emit": lambda st: emitter.emit(st.key, st.positions, st.velocities, st.active, st.age, st.emit_carry,
                                         st.emit_slot, tip, 0.12, dt, cfg)[0],
         "mjx_step": lambda st: sim._mjx_step(model, st.data.replace(mocap_pos=tip[None])).qpos,
-        "neighbor_grid": cand,
+        "neighbor_grid_and_compaction": cand,
         "pbf_projection_incl_grid": lambda st: pbf.project_density(st.positions, st.active, cand(st), tip, st.heightfield, cfg),
         "collisions": lambda st: collision.project_all(
             collision.plate_friction(st.positions, st.positions, st.positions, st.heightfield, cfg), tip, st.heightfield, cfg)[0],

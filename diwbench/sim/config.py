@@ -50,6 +50,8 @@ class SimConfig:
       particle_radius_mm: r; particles sit on a lattice of spacing 2r, each carrying (2r)^3 mm^3.
       kernel_factor: SPH kernel radius H = kernel_factor * 2r (also the neighbour-grid cell).
       neighbors_per_row: candidates kept per row of 3 grid cells (9 rows: 3x3 in y, z).
+      max_neighbors: length of the per-substep list of candidates within 1.2 H that the PBF
+        iterations read (diwbench.sim.neighbors.compact_candidates).
       pbf_iterations: density-projection iterations per substep.
       cohesion: lowest allowed density constraint C = rho/rho0 - 1 (0 = purely repulsive).
       relaxation: constraint-force mixing epsilon of PBF (dimensionless, scaled by 1/H^2).
@@ -80,6 +82,7 @@ class SimConfig:
     particle_radius_mm: float = 0.05
     kernel_factor: float = 1.5
     neighbors_per_row: int = 16
+    max_neighbors: int = 32
     pbf_iterations: int = 3
     cohesion: float = 0.0
     relaxation: float = 1e-2
@@ -147,6 +150,7 @@ class SimConfig:
         _check_int("pool_size", self.pool_size, 1, 1 << 20)
         _check_int("bed_cells", self.bed_cells, 8, 4096)
         _check_int("neighbors_per_row", self.neighbors_per_row, 1, 256)
+        _check_int("max_neighbors", self.max_neighbors, 1, 9 * self.neighbors_per_row)
         _check_int("pbf_iterations", self.pbf_iterations, 0, 50)
         _check_int("max_emit_per_substep", self.max_emit_per_substep, 1, 4096)
         _check_int("max_bake_per_substep", self.max_bake_per_substep, 1, 4096)

@@ -6,8 +6,11 @@ for one function); this one is static-shaped, vmap-able and reads only sorted ke
 
 For each particle the candidates are the particles of its 27 surrounding cells, read as 9 rows
 of 3 consecutive cells (x is the fastest key axis, so each row is one contiguous run of the
-sorted order), each row truncated to `neighbors_per_row` entries. Candidates are not filtered
-by distance here: the PBF kernels mask r >= H themselves, every iteration, on moved positions.
+sorted order), each row truncated to `neighbors_per_row` entries (144 candidates at the default
+16). About 14 of them lie within H of a particle at rest density, so `compact_candidates` keeps,
+once per substep, those within H (1 + NEIGHBOR_SKIN) in a list of `max_neighbors` (32): the
+PBF iterations, which gather every candidate each time, then read 32 instead of 144. The skin
+covers the particles' moves during the iterations; the kernels still mask r >= H themselves.
 """
 
 from __future__ import annotations
@@ -18,6 +21,8 @@ from diwbench.sim.config import SimConfig
 
 _ROW_OFFSETS = jnp.array([(dy, dz) for dz in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=jnp.int32)
 _INACTIVE_KEY = jnp.iinfo(jnp.int32).max
+NEIGHBOR_SKIN = 0.2
+"""Compacted lists keep candidates within (1 + NEIGHBOR_SKIN) H."""
 
 
 def cell_keys(positions: jnp.ndarray, active: jnp.ndarray, config: SimConfig):
@@ -54,6 +59,31 @@ def grid_candidates(positions: jnp.ndarray, active: jnp.ndarray, config: SimConf
     cand = jnp.where(ok, order[jnp.minimum(slot, p - 1)], p)
     overflow = jnp.max(jnp.where(active[:, None], end - start - lim, 0))
     return cand.reshape(p, 9 * lim).astype(jnp.int32), jnp.maximum(overflow, 0)
+
+
+def compact_candidates(positions: jnp.ndarray, candidates: jnp.ndarray, config: SimConfig):
+    """Keep the candidates within H (1 + NEIGHBOR_SKIN) of each particle, at most
+    `max_neighbors`, in their grid order (a per-row scatter, no sort).
+
+    positions: (P, 3) mm; candidates: (P, M) from `grid_candidates` (P = empty).
+    Returns (compact (P, K) int32 with P for empty slots, overflow () int32: the largest
+    number of close candidates a particle had beyond K). With K >= M nothing is done.
+    """
+    p, m = candidates.shape
+    k = config.max_neighbors
+    if k >= m:
+        return candidates, jnp.zeros((), jnp.int32)
+    padded = jnp.concatenate([positions, jnp.full((1, 3), 1e6, positions.dtype)])
+    d = positions[:, None, :] - padded[candidates]
+    radius = config.kernel_radius_mm * (1.0 + NEIGHBOR_SKIN)
+    keep = (jnp.sum(d * d, axis=-1) < radius * radius) & (candidates < p)
+    keep = keep & (candidates != jnp.arange(p, dtype=candidates.dtype)[:, None])
+    slot = jnp.where(keep, jnp.cumsum(keep, axis=1) - 1, k)  # k = the discard column
+    slot = jnp.minimum(slot, k)
+    rows = jnp.broadcast_to(jnp.arange(p)[:, None], slot.shape)
+    out = jnp.full((p, k + 1), p, jnp.int32).at[rows, slot].set(candidates.astype(jnp.int32), mode="drop")
+    overflow = jnp.max(jnp.sum(keep, axis=1)) - k
+    return out[:, :k], jnp.maximum(overflow, 0).astype(jnp.int32)
 
 
 def dense_candidates(positions: jnp.ndarray, active: jnp.ndarray, radius: float):

@@ -140,6 +140,8 @@ class Simulator:
         x_pred = jnp.where(active[:, None], x_pred, self._park)
 
         cand, overflow = neighbors.grid_candidates(x_pred, active, cfg)
+        cand, overflow_compact = neighbors.compact_candidates(x_pred, cand, cfg)
+        overflow = jnp.maximum(overflow, overflow_compact)
         x_new = pbf.project_density(x_pred, active, cand, tip, h, cfg)
         x_new = collision.plate_friction(x_new, x_old, x_pred, h, cfg)
         x_new, _ = collision.project_all(x_new, tip, h, cfg)
