@@ -20,6 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--speeds", type=float, nargs="+", default=None, help="line speeds (mm/s, default 0.6 1.0 1.6)")
     parser.add_argument("--flow", action="store_true", help="solve for the task flow at the planned speed instead")
     parser.add_argument("--json", nargs="?", const="-", metavar="FILE", help="write the results as JSON (no FILE: stdout)")
+    parser.add_argument("--png", metavar="OUT", help="plot the measured widths and the fitted law (one panel per task)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -50,8 +51,40 @@ def run(args: argparse.Namespace) -> int:
             console.print(f"{tid}: baseline speed {rec['speed_mm_s']:.3f} mm/s (widths {[round(w, 3) for w in rec['widths_mm']]} mm "
                           f"at {rec['speeds_mm_s']} mm/s); stored in {path}")
         results.append(dict(rec, task_id=tid))
+    if args.png:
+        _plot(results, args.png, flow=args.flow)
+        console.print(f"wrote {args.png}")
     if args.json == "-":
         print(json.dumps(results, indent=2))
     elif args.json:
         write_json(args.json, results)
     return 0
+
+
+def _plot(results, path: str, flow: bool) -> None:
+    """Measured widths against speed (or flow) with the fitted power law and the solution."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, axes = plt.subplots(1, len(results), figsize=(4.2 * len(results), 3.6), squeeze=False)
+    for ax, rec in zip(axes[0], results):
+        x = np.asarray(rec["flows_mm3_s"] if flow else rec["speeds_mm_s"])
+        w = np.asarray(rec["widths_mm"])
+        ax.plot(x, w, "o", label="measured")
+        grid = np.linspace(x.min() * 0.8, x.max() * 1.2, 100)
+        b, a = np.polyfit(np.log(x), np.log(w), 1)
+        ax.plot(grid, np.exp(a) * grid ** b, "-", lw=1, label=f"w = {np.exp(a):.3f} x^{b:.2f}")
+        target = rec.get("planned_width_mm", 0.6)
+        solved = rec["flow_mm3_s"] if flow else rec["fitted_speed_mm_s"]
+        ax.axhline(target, color="k", ls=":", lw=0.8)
+        ax.axvline(solved, color="tab:red", ls="--", lw=0.8, label=f"solution {solved:.3f}")
+        ax.set_xlabel("flow (mm^3/s)" if flow else "speed (mm/s)")
+        ax.set_ylabel("settled bead width (mm)")
+        ax.set_title(rec["task_id"])
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
