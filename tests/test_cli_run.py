@@ -70,3 +70,12 @@ def test_fit_power_law_recovers_a_known_law():
     assert b == pytest.approx(-0.5) and v == pytest.approx((0.8 / 0.6) ** 2)
     with pytest.raises(ValueError, match="do not fall"):
         fit_power_law(speeds, [0.5, 0.6, 0.7], 0.6)
+
+
+def test_calibration_plot_is_written(tmp_path):
+    from diwbench.cli.calibrate import _plot
+
+    rec = {"task_id": "X", "speeds_mm_s": [0.6, 1.0, 1.6], "widths_mm": [0.84, 0.63, 0.54],
+           "fitted_speed_mm_s": 1.2, "planned_width_mm": 0.6}
+    _plot([rec, dict(rec, task_id="Y")], str(tmp_path / "c.png"), flow=False)
+    assert (tmp_path / "c.png").stat().st_size > 5_000
