@@ -754,13 +754,12 @@ def _ints(text: str) -> tuple[int, ...]:
 
 
 def _env_override(text: str) -> tuple[str, Any]:
-    if "=" not in text:
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
-    k, v = text.split("=", 1)
+    from diwbench.registry import parse_override
+
     try:
-        return k, json.loads(v)
-    except json.JSONDecodeError:
-        return k, v
+        return parse_override(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def build_parser() -> argparse.ArgumentParser:

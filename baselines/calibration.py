@@ -26,7 +26,7 @@ import numpy as np
 
 from diwbench.bench.common import write_json
 from diwbench.sim.measure import bead_widths
-from diwbench.sim.printing import dwell_table, move_table, plan_polyline
+from diwbench.sim.printing import MoveTable, dwell_table, move_table, plan_polyline, volume_flow_mm3_s
 
 DEFAULT_PATH = Path(__file__).resolve().parent / "calibration.json"
 DEFAULT_SPEEDS = (0.6, 1.0, 1.6)
@@ -61,13 +61,13 @@ def _line_tables(env, speeds, flows, length_mm):
         lift = b + np.array([0, 0, 1.0], np.float32)
         rest = move_table(lift[None], 1.0, 0.0, 0.0)
         settle = dwell_table(lift, max(env.final_settle_s, 0.32))
-        tables.append(jax.tree_util.tree_map(lambda *x: np.concatenate(x), t, rest, settle))
+        tables.append(MoveTable.concat(t, rest, settle))
     n = max(t.target.shape[0] for t in tables)
     for i, t in enumerate(tables):  # pad with zero-length, zero-duration moves
         m = t.target.shape[0]
         if m < n:
             pad = move_table(np.repeat(t.target[-1:], n - m, 0), 1.0, 0.0, 0.0, 0.0)
-            tables[i] = jax.tree_util.tree_map(lambda *x: np.concatenate(x), t, pad)
+            tables[i] = MoveTable.concat(t, pad)
     stacked = jax.tree_util.tree_map(lambda *x: jnp.asarray(np.stack(x)), *tables)
     return stacked, a, b
 
@@ -88,7 +88,7 @@ def measure_widths(env, speeds=DEFAULT_SPEEDS, flows=None, seed: int = 0,
     sim = env.sim
 
     def run(key, table):
-        st = sim._init(key, table.target[0] * 0 + jnp.asarray(a))
+        st = sim._init(key, jnp.asarray(a))
 
         def body(s, mv):
             return sim.move(s, mv.target, mv.feed, mv.exit_speed, mv.flow, mv.min_duration), None
@@ -119,10 +119,8 @@ def flow_for_planned_speed(env, factors=(0.4, 0.6, 0.9), seed: int = 0, on_progr
     """The flow (mm^3/s) at which the bead printed at the env's planned speed is as wide as
     planned (for task authors: the task specs' `flow_mm3_s`). Lines at `factors` x the
     volume-based flow."""
-    from diwbench.envs.print_env import planned_flow_mm3_s
-
     v = env.planned_speed_mm_s
-    q0 = planned_flow_mm3_s(v, env.bead_width_mm, env.sim.config.print_height_mm)
+    q0 = volume_flow_mm3_s(v, env.bead_width_mm, env.sim.config.print_height_mm)
     flows = [q0 * f for f in factors]
     widths = measure_widths(env, [v] * len(flows), flows, seed, on_progress)
     q, a, b = fit_power_law(flows, widths, env.bead_width_mm, decreasing=False)

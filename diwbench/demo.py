@@ -13,7 +13,7 @@ import numpy as np
 
 from diwbench.sim.config import SimConfig
 from diwbench.sim.measure import WIDTH_THRESHOLD_MM, bead_widths
-from diwbench.sim.printing import MoveTable, dwell_table, move_table, plan_polyline, run_moves
+from diwbench.sim.printing import MoveTable, dwell_table, move_table, plan_polyline, run_moves, volume_flow_mm3_s
 from diwbench.sim.simulator import Simulator
 
 PLANNED_BEAD_WIDTH_MM = 0.6
@@ -30,9 +30,9 @@ def square_waypoints(centre_xy, side_mm: float, z_mm: float) -> np.ndarray:
 
 
 def default_flow(feed_mm_s: float, config: SimConfig) -> float:
-    """Flow (mm^3/s) that lays a bead of the planned width at `feed`, by volume: width x nozzle
-    height x pi/4 (an elliptical cross-section) per mm travelled."""
-    return float(feed_mm_s * PLANNED_BEAD_WIDTH_MM * config.print_height_mm * np.pi / 4.0)
+    """Flow (mm^3/s) that lays a bead of the planned width at `feed`, by volume
+    (`volume_flow_mm3_s`)."""
+    return volume_flow_mm3_s(feed_mm_s, PLANNED_BEAD_WIDTH_MM, config.print_height_mm)
 
 
 @dataclasses.dataclass
@@ -67,10 +67,6 @@ def run_demo(
     # Simulated time is known only as moves run; estimate the total for the progress bar.
     est_print = 4 * side_mm / feed_mm_s + 4 * 2 * feed_mm_s / config.gantry_max_accel_mm_s2
     total = est_print + settle_s
-
-    def report(_, st):
-        if on_progress is not None:
-            on_progress(min(float(st.time), total), total)
 
     printing = move_table(targets, feed_mm_s, exits, flow)
     lift_to = way[0] + np.array([0.0, 0.0, 1.0], np.float32)

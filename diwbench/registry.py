@@ -16,6 +16,7 @@ import dataclasses
 import difflib
 import functools
 import importlib.resources
+import json
 import tomllib
 from typing import Any
 
@@ -86,6 +87,18 @@ def spec(task_id: str) -> dict[str, Any]:
                 out[k] = v
     out["id"] = task_id
     return out
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """A command-line override "KEY=VALUE" as (key, value): the value read as JSON (numbers,
+    true/false, lists), else kept as a string (`material=low`)."""
+    if "=" not in text:
+        raise ValueError(f"expected KEY=VALUE, got {text!r}")
+    key, value = text.split("=", 1)
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
 
 
 def make(task_id: str, **overrides):

@@ -88,7 +88,7 @@ def test_observation_turns_a_path_heading_plus_y_horizontal_and_masks_the_centre
 
     sim = sim.replace(heightfield=hf.splat(sim.heightfield, jnp.asarray(pts), jnp.full(len(ys), 20.0), cfg))
     ps = ps.replace(sim=sim, s=jnp.asarray(s_mid))
-    view = np.asarray(jax.jit(lambda p: e._observation(p, route, e.sim.deposit(p.sim)))(ps)[PIXELS_KEY])
+    view = np.asarray(jax.jit(lambda p: e._observation(p, route, e.sim.deposit(p.sim), e._target(route)))(ps)[PIXELS_KEY])
     assert view.shape == (84, 84, 3) and view.dtype == np.float32
     lo, hi = mask_bounds(84, 1 / 7)
     assert (view[lo:hi, lo:hi] == 0).all() and view[lo - 1, lo, 2] > 0.5  # only the centre is masked

@@ -24,22 +24,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="task overrides, e.g. substeps=8 pool_size=512 (numbers parsed)")
 
 
-def _parse_overrides(items):
-    out = {}
-    for item in items:
-        if "=" not in item:
-            raise ValueError(f"--override {item!r}: expected KEY=VALUE")
-        k, v = item.split("=", 1)
-        for cast in (int, float):
-            try:
-                v = cast(v)
-                break
-            except ValueError:
-                continue
-        out[k] = v
-    return out
-
-
 def run(args: argparse.Namespace) -> dict:
     import jax
     import jax.numpy as jnp
@@ -51,7 +35,9 @@ def run(args: argparse.Namespace) -> dict:
     console = Console(stderr=True)
     gpu = jax.devices()[0].platform != "cpu"
     batches = args.envs or ([1024] if gpu else [4])
-    env = diwbench.make(args.task, **_parse_overrides(args.override))
+    from diwbench.registry import parse_override
+
+    env = diwbench.make(args.task, **dict(parse_override(item) for item in args.override))
     wrapped = wrap_for_training(env, episode_length=env.episode_limit)
     info = device_info()
     cells = []

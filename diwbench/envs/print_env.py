@@ -25,13 +25,11 @@ replays one cached first state) so that every episode gets a new slice.
 
 from __future__ import annotations
 
-import math
 import numbers
 from typing import Any
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from brax.envs.base import Env, State
 from flax import struct
 
@@ -42,7 +40,9 @@ from diwbench.envs import reward as reward_lib
 from diwbench.envs import route as route_lib
 from diwbench.envs.observation import PIXELS_KEY, pixels_observation
 from diwbench.sim import gantry
-from diwbench.sim.config import SimConfig
+from diwbench.sim.config import SimConfig, _check_int
+from diwbench.sim.materials import _check_range
+from diwbench.sim.printing import volume_flow_mm3_s
 from diwbench.sim.measure import WIDTH_THRESHOLD_MM
 from diwbench.sim.simulator import Simulator
 from diwbench.sim.state import SimState
@@ -73,24 +73,15 @@ class PrintState:
     key: jax.Array
 
 
-def _check_number(name: str, value: Any, lo: float, hi: float, unit: str = "") -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite number in [{lo}, {hi}] {unit}, got {value!r}")
-    if not lo <= value <= hi:
-        raise ValueError(f"{name} must be in [{lo}, {hi}] {unit}, got {value!r}")
+def _number(name: str, value: Any, lo: float, hi: float, unit: str = "") -> float:
+    """`value` as a float after the simulator's range check (ValueError naming `name`)."""
+    _check_range(name, value, lo, hi, unit)
     return float(value)
 
 
-def _check_int(name: str, value: Any, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not lo <= value <= hi:
-        raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
+def _integer(name: str, value: Any, lo: int, hi: int) -> int:
+    _check_int(name, value, lo, hi)
     return int(value)
-
-
-def planned_flow_mm3_s(speed_mm_s: float, bead_width_mm: float, print_height_mm: float) -> float:
-    """Flow (mm^3/s) that lays a bead of the planned width at `speed` by volume (an elliptical
-    cross-section of the bead width by the nozzle height)."""
-    return float(speed_mm_s * bead_width_mm * print_height_mm * np.pi / 4.0)
 
 
 class PrintEnv(Env):
@@ -144,14 +135,14 @@ class PrintEnv(Env):
         self.sim = Simulator(cfg)
         cfg = self.sim.config
         self.task_id = task_id
-        self.planned_speed_mm_s = _check_number("planned_speed_mm_s", planned_speed_mm_s, MIN_SPEED_MM_S, MAX_SPEED_MM_S, "mm/s")
-        self.noise_amplitude = _check_number("noise", noise, 0.0, 10.0)
-        self.travel_substeps = _check_int("travel_substeps", travel_substeps, 1, 256)
-        self.final_settle_s = _check_number("final_settle_s", final_settle_s, 0.0, 600.0, "s")
-        self.coverage_threshold_mm = _check_number("coverage_threshold_mm", coverage_threshold_mm, 1e-4, 1.0, "mm")
-        self.height_scale_mm = _check_number("height_scale_mm", height_scale_mm, 1e-3, 10.0, "mm")
-        self.std_weight = _check_number("std_weight", std_weight, 0.0, 1e6, "mm^2/mm")
-        self.episode_limit = _check_int("episode_limit", episode_limit, 1, 1_000_000)
+        self.planned_speed_mm_s = _number("planned_speed_mm_s", planned_speed_mm_s, MIN_SPEED_MM_S, MAX_SPEED_MM_S, "mm/s")
+        self.noise_amplitude = _number("noise", noise, 0.0, 10.0)
+        self.travel_substeps = _integer("travel_substeps", travel_substeps, 1, 256)
+        self.final_settle_s = _number("final_settle_s", final_settle_s, 0.0, 600.0, "s")
+        self.coverage_threshold_mm = _number("coverage_threshold_mm", coverage_threshold_mm, 1e-4, 1.0, "mm")
+        self.height_scale_mm = _number("height_scale_mm", height_scale_mm, 1e-3, 10.0, "mm")
+        self.std_weight = _number("std_weight", std_weight, 0.0, 1e6, "mm^2/mm")
+        self.episode_limit = _integer("episode_limit", episode_limit, 1, 1_000_000)
         if slices is None:
             if slice_config is None:
                 slice_config = SliceConfig(bed_size_mm=cfg.bed_size_mm, resolution=cfg.bed_cells,
@@ -172,8 +163,8 @@ class PrintEnv(Env):
         self.split = split
         self.bead_width_mm = float(slices.bead_width_mm)
         self.flow_mm3_s = (
-            planned_flow_mm3_s(self.planned_speed_mm_s, self.bead_width_mm, cfg.print_height_mm)
-            if flow_mm3_s is None else _check_number("flow_mm3_s", flow_mm3_s, 0.0, 10.0, "mm^3/s")
+            volume_flow_mm3_s(self.planned_speed_mm_s, self.bead_width_mm, cfg.print_height_mm)
+            if flow_mm3_s is None else _number("flow_mm3_s", flow_mm3_s, 0.0, 10.0, "mm^3/s")
         )
         self.routes = route_lib.build_routes(slices, self.task)
         self.pixel_area_mm2 = reward_lib.pixel_area_mm2(cfg.bed_size_mm, cfg.bed_cells)
@@ -222,8 +213,9 @@ class PrintEnv(Env):
             key=k_ep,
         )
         deposit = self.sim.deposit(sim_state)
-        obs = self._observation(pstate, route, deposit)
-        metrics = self._metrics(pstate, route, deposit, jnp.ones(()))
+        C, T = self._coverage(deposit), self._target(route)
+        obs = self._observation(pstate, route, deposit, T)
+        metrics = self._metrics(pstate, route, deposit, C, T, jnp.ones(()))
         return State(pipeline_state=pstate, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()),
                      metrics=metrics, info={})
 
@@ -240,7 +232,6 @@ class PrintEnv(Env):
         i_now = route_lib.segment_after(route, ps.s)
         run_end = route.run_end[i_now]
         s_new = jnp.minimum(ps.s + STEP_MM, run_end)
-        travelled = jnp.where(finished, 0.0, s_new - ps.s)
         xy, d = route_lib.point_at(route, s_new)
         normal = jnp.array([-d[1], d[0]])
         target = jnp.concatenate([xy + offset * normal, jnp.array([cfg.print_height_mm])])
@@ -262,7 +253,8 @@ class PrintEnv(Env):
         sim_state = self._post_phase(sim_state, next_xy, travel, path_done & ~finished, settle)
 
         deposit = self.sim.deposit(sim_state)
-        score = self._score(route, deposit)
+        C, T = self._coverage(deposit), self._target(route)
+        score = self._score(deposit, C, T)
         reward = jnp.where(finished, 0.0, (score - ps.score) * self.reward_scale)
         s_after = jnp.where(finished, ps.s, s_next)
         new_ps = ps.replace(
@@ -270,10 +262,9 @@ class PrintEnv(Env):
             noise=jax.tree_util.tree_map(lambda a, b: jnp.where(finished, a, b), ps.noise, noise_state),
             score=score, steps=ps.steps + jnp.where(finished, 0, 1),
         )
-        obs = self._observation(new_ps, route, deposit)
-        metrics = self._metrics(new_ps, route, deposit, jnp.where(finished, 1.0, factor))
+        obs = self._observation(new_ps, route, deposit, T)
+        metrics = self._metrics(new_ps, route, deposit, C, T, jnp.where(finished, 1.0, factor))
         done = jnp.asarray(path_done | finished, jnp.float32)
-        del travelled
         return state.replace(pipeline_state=new_ps, obs=obs, reward=reward, done=done, metrics=metrics)
 
     # ---- parts of a step ----------------------------------------------------------------------
@@ -317,25 +308,21 @@ class PrintEnv(Env):
     def _target(self, route):
         return route.target.astype(jnp.float32)
 
-    def _score(self, route, deposit):
-        C = self._coverage(deposit)
-        T = self._target(route)
+    def _score(self, deposit, C, T):
         if self.task == "infill":
             return reward_lib.infill_score(C, T, deposit, self.pixel_area_mm2, std_weight=self.std_weight)
         return reward_lib.outline_score(C, T, self.pixel_area_mm2)
 
-    def _observation(self, ps: PrintState, route, deposit):
+    def _observation(self, ps: PrintState, route, deposit, T):
         heading = route_lib.heading_at(route, ps.s)
         threshold = self.coverage_threshold_mm if self.task == "outline" else None
         return pixels_observation(
-            deposit, self._target(route), route.path.astype(jnp.float32), ps.sim.nozzle_pos[:2],
+            deposit, T, route.path.astype(jnp.float32), ps.sim.nozzle_pos[:2],
             heading, bed_size_mm=self.sim.config.bed_size_mm, height_threshold_mm=threshold,
             height_scale_mm=self.height_scale_mm,
         )
 
-    def _metrics(self, ps: PrintState, route, deposit, factor) -> dict[str, jax.Array]:
-        C = self._coverage(deposit)
-        T = self._target(route)
+    def _metrics(self, ps: PrintState, route, deposit, C, T, factor) -> dict[str, jax.Array]:
         out = metrics_lib.average_offset(C, T, route.outline_length, self.pixel_area_mm2)
         out["height_std_um"] = metrics_lib.height_std_um(deposit, C, T)
         span = jnp.maximum(route.total - route.first_s, 1e-6)

@@ -22,7 +22,7 @@ from flax import struct
 from scipy import ndimage
 
 from diwbench.data.batch import SliceBatch
-from diwbench.geometry.paths import ROLE_INFILL, SEG_PRINT, SEG_TRAVEL
+from diwbench.geometry.paths import ROLE_INFILL, SEG_PRINT
 from diwbench.geometry.raster import rasterize
 
 TASKS = ("outline", "infill")

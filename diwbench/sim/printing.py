@@ -15,6 +15,12 @@ from diwbench.sim.simulator import Simulator
 from diwbench.sim.state import SimState
 
 
+def volume_flow_mm3_s(speed_mm_s: float, bead_width_mm: float, print_height_mm: float) -> float:
+    """Flow (mm^3/s) that lays a bead of `bead_width_mm` at `speed_mm_s` by volume: an
+    elliptical cross-section of the bead width by the nozzle height, width x height x pi/4."""
+    return float(speed_mm_s * bead_width_mm * print_height_mm * np.pi / 4.0)
+
+
 def plan_polyline(waypoints, feed: float, max_accel: float, step_mm: float = 0.315):
     """Split the polyline `waypoints` (N, 3) mm into moves of at most `step_mm` and give each its
     exit speed: `feed` along straight runs, the cosine-law junction speed at corners, 0 at the
