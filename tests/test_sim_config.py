@@ -20,6 +20,9 @@ from diwbench.sim.materials import MATERIALS, Material, get_material
         ({"mjx_pipeline": "warp"}, "mjx_pipeline"),
         ({"bed_size_mm": float("nan")}, "bed_size_mm"),
         ({"print_height_mm": 0.05}, "print_height_mm"),
+        ({"spreads_per_move": 3}, "spreads_per_move"),  # must divide substeps = 16
+        ({"spread_coarsening": 3}, "spread_coarsening"),  # must divide bed_cells = 512
+        ({"spread_coarsening": 0}, "spread_coarsening"),
     ],
 )
 def test_bad_config_names_field(changes, field):

@@ -118,6 +118,35 @@ def test_splat_spread_and_plow_conserve_volume():
     assert float(hf.sample(h, jnp.array([3.0, 3.0]), cfg.cell_mm)) > 0.5  # it was tall before
 
 
+def test_coarse_spreading_conserves_each_block_and_follows_the_fine_film():
+    """The film stepped on the 2x coarser grid: volume kept, no negative cell, and the spread
+    mound close to the one stepped on the heightfield's own grid."""
+    fine_cfg = SMALL.replace(material="low", spread_coarsening=1, max_spread_iterations=256)
+    coarse_cfg = SMALL.replace(material="low", spread_coarsening=2, max_spread_iterations=256)
+    a = jax.random.uniform(jax.random.PRNGKey(0), (150,), maxval=2 * np.pi)
+    r = 0.5 * jnp.sqrt(jax.random.uniform(jax.random.PRNGKey(1), (150,)))
+    h0 = hf.splat(jnp.zeros((SMALL.bed_cells,) * 2), 3.0 + jnp.stack([r * jnp.cos(a), r * jnp.sin(a)], 1),
+                  jnp.ones(150), SMALL)
+    fine, coarse = h0, h0
+    for _ in range(10):
+        fine = hf.spread(fine, 0.5, fine_cfg)
+        coarse = hf.spread(coarse, 0.5, coarse_cfg)
+    assert float(coarse.min()) >= 0.0
+    n = SMALL.bed_cells // 2
+    assert float(hf.volume(coarse, SMALL)) == pytest.approx(float(hf.volume(h0, SMALL)), rel=1e-5)
+    assert float(jnp.abs(h0 - fine).sum()) > 0.2 * float(h0.sum())  # it did spread
+    # same spread: the fine and coarse results differ by a small part of what moved, cell by
+    # cell and, less still, block by block; same width (second moment) and peak
+    assert float(jnp.abs(coarse - fine).sum()) < 0.2 * float(jnp.abs(h0 - fine).sum())
+    block = lambda h: h.reshape(n, 2, n, 2).sum((1, 3))  # noqa: E731
+    assert float(jnp.abs(block(coarse) - block(fine)).sum()) < 0.06 * float(jnp.abs(h0 - fine).sum())
+    xs = (jnp.arange(SMALL.bed_cells) + 0.5) * SMALL.cell_mm - 3.0
+    r2 = xs[None, :] ** 2 + xs[:, None] ** 2
+    m2 = lambda h: float((h * r2).sum() / h.sum())  # noqa: E731
+    assert m2(coarse) - m2(h0) == pytest.approx(m2(fine) - m2(h0), rel=0.1)
+    assert float(coarse.max()) == pytest.approx(float(fine.max()), rel=0.05)
+
+
 def test_yield_stress_stops_a_paste_but_not_an_ink():
     h0 = jnp.zeros((SMALL.bed_cells, SMALL.bed_cells))
     # a mound about 0.2 mm high: 150 particles scattered over a 1 mm disc

@@ -22,6 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeats", type=int, default=3, help="timed calls per batch size (median)")
     parser.add_argument("--override", nargs="*", default=[], metavar="KEY=VALUE",
                         help="task overrides, e.g. substeps=8 pool_size=512 (numbers parsed)")
+    parser.add_argument("--breakdown", action="store_true",
+                        help="also time the parts of one control step (first batch size only)")
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -74,9 +76,61 @@ def run(args: argparse.Namespace) -> dict:
             "observations_in_4M_s": 4e6 / steps_per_s,
             "mean_reward": float(jnp.mean(rew)), "episodes_done_in_first_unroll": int(jnp.sum(done)),
         })
+        if args.breakdown and len(cells) == 1:
+            console.print("[dim]timing the parts of one control step[/dim]")
+            cells[-1]["stages_ms"] = stage_times(env, holder["state"], args.repeats)
         if args.json:
             write_json(args.json, _result(info, args, env, cells, partial=True))
     return _result(info, args, env, cells, partial=False)
+
+
+def stage_times(env, state, repeats: int) -> dict:
+    """Median ms of each part of one batched control step (vmapped over the batch of `state`).
+
+    The parts sum to about one wrapped step: "move" (Simulator.move, the printing substeps),
+    "post_phase" (travel/settle substeps, here with every env travelling, the worst case),
+    "deposit_and_score" (deposit, coverage, score, metrics), "observation", and "reset" (a
+    batch of fresh episodes, run by the auto-reset whenever an env is done). Each part is its
+    own compiled call, so parts that write the heightfield also pay for copying it.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from diwbench.envs import route as route_lib
+
+    ps = state.pipeline_state
+    n = ps.s.shape[0]
+
+    def move(p):
+        return env.sim.move(p.sim, p.sim.nozzle_pos + jnp.array([0.315, 0.0, 0.0]), 1.0, 1.0, env.flow_mm3_s)
+
+    def post(p):
+        xy = p.sim.nozzle_pos[:2] + 1.0
+        return env._post_phase(p.sim, xy, jnp.array(True), jnp.array(False), 0.0)
+
+    def readout(p):
+        route = route_lib.take(env.routes, p.slice_index)
+        deposit = env.sim.deposit(p.sim)
+        C, T = env._coverage(deposit), env._target(route)
+        return env._score(deposit, C, T), env._metrics(p, route, deposit, C, T, jnp.ones(()))
+
+    def observe(p):
+        route = route_lib.take(env.routes, p.slice_index)
+        return env._observation(p, route, p.sim.heightfield, env._target(route))
+
+    stages = {
+        "move": (jax.vmap(move), ps),
+        "post_phase": (jax.vmap(post), ps),
+        "deposit_and_score": (jax.vmap(readout), ps),
+        "observation": (jax.vmap(observe), ps),
+        "reset": (jax.vmap(env.reset), jax.random.split(jax.random.PRNGKey(3), n)),
+    }
+    out = {}
+    for name, (fn, arg) in stages.items():
+        f = jax.jit(fn)
+        jax.block_until_ready(f(arg))
+        out[name] = 1e3 * time_call(lambda: jax.block_until_ready(f(arg)), repeats)
+    return out
 
 
 def _result(info, args, env, cells, partial):

@@ -122,7 +122,8 @@ def stage_times(sim, states, tip, repeats: int) -> dict:
 
     stages = {
         "bake": lambda st: sim._bake(st.positions, st.velocities, st.active, st.age, st.heightfield, tip)[0],
-        "spread": lambda st: hf.spread(st.heightfield, jnp.asarray(dt), cfg),
+        # once per move (spreads_per_move = 1), by the whole move: 0.315 mm at 1 mm/s
+        "spread_once_per_move": lambda st: hf.spread(st.heightfield, jnp.asarray(0.315), cfg),
         "plow": lambda st: hf.plow(st.heightfield, tip, cfg),
         "emit": lambda st: emitter.emit(st.key, st.positions, st.velocities, st.active, st.age, st.emit_carry,
                                         st.emit_slot, tip, 0.12, dt, cfg)[0],

@@ -270,7 +270,8 @@ class PrintEnv(Env):
     # ---- parts of a step ----------------------------------------------------------------------
     def _post_phase(self, st: SimState, next_xy, travel, lift_only, settle_s) -> SimState:
         """Travel (lift, straight move, lower) to `next_xy` if `travel`; lift and dwell
-        `settle_s` if `lift_only`; else no time passes. `travel_substeps` substeps."""
+        `settle_s` if `lift_only`; else no time passes. `travel_substeps` substeps; the
+        heightfield spreads once, at the end, by the phase's whole duration."""
         cfg = self.sim.config
         vmax, amax = cfg.gantry_max_speed_mm_s, cfg.gantry_max_accel_mm_s2
         p0 = st.nozzle_pos
@@ -296,7 +297,8 @@ class PrintEnv(Env):
 
         def body(s, i):
             tip = jnp.where(active, tip_at((i + 1) * dt), p0)
-            return self.sim.substep(s, tip, 0.0, dt), None
+            # the film spreads once, by the whole phase's time, at its last substep
+            return self.sim.substep(s, tip, 0.0, dt, spread=i == k - 1, spread_dt=total), None
 
         st, _ = jax.lax.scan(body, st, jnp.arange(k))
         end = jnp.where(active, p3, p0)

@@ -62,11 +62,12 @@ class SimConfig:
     Settling: bake particles into the heightfield once older than bake_min_age_s, slower than
       bake_speed_mm_s and farther than bake_clearance_mm from the nozzle's wall, or once older
       than bake_max_age_s; at most max_bake_per_substep per substep.
-    Spreading: at most max_spread_iterations explicit thin-film sub-steps per substep (as many
-      as stability needs; 0 switches spreading off).
-    spread_interval: within a move the heightfield spreads every `spread_interval` substeps by
-      that many substeps' time (the film moves over seconds; a substep is ~0.01-0.1 s).
-      Must divide `substeps`.
+    Spreading: at most max_spread_iterations explicit thin-film sub-steps per spreading call (as
+      many as stability needs; 0 switches spreading off), on a grid spread_coarsening times
+      coarser than the heightfield (must divide bed_cells; see heightfield.spread).
+    spreads_per_move: a move spreads the heightfield this many times, evenly, each by its share
+      of the move's time (the film moves over seconds, a move lasts 0.16-1.6 s). Must divide
+      `substeps`.
     substeps: substeps per move (each env's dt = move duration / substeps; see docs).
     mjx_pipeline: 'particle' (MJX's stages without the unused O(nbody x nv) Cartesian-force
       accumulation; see diwbench.sim.mjx_step) or 'full' (`mjx.step` itself).
@@ -99,7 +100,8 @@ class SimConfig:
     bake_clearance_mm: float = 0.15
     max_bake_per_substep: int = 24
     max_spread_iterations: int = 16
-    spread_interval: int = 4
+    spread_coarsening: int = 2
+    spreads_per_move: int = 1
     substeps: int = 16
     mjx_pipeline: str = "particle"
 
@@ -109,6 +111,11 @@ class SimConfig:
             object.__setattr__(self, "material", get_material(self.material))
 
     # ---- derived quantities -----------------------------------------------------------------
+    @property
+    def spread_interval(self) -> int:
+        """Substeps between two spreading calls of a move (substeps / spreads_per_move)."""
+        return self.substeps // self.spreads_per_move
+
     @property
     def spacing_mm(self) -> float:
         """Particle lattice spacing s = 2r (mm)."""
@@ -156,10 +163,15 @@ class SimConfig:
         _check_int("max_bake_per_substep", self.max_bake_per_substep, 1, 4096)
         _check_int("max_spread_iterations", self.max_spread_iterations, 0, 1024)
         _check_int("substeps", self.substeps, 1, 10000)
-        _check_int("spread_interval", self.spread_interval, 1, self.substeps)
-        if self.substeps % self.spread_interval:
+        _check_int("spreads_per_move", self.spreads_per_move, 1, self.substeps)
+        if self.substeps % self.spreads_per_move:
             raise ValueError(
-                f"spread_interval must divide substeps={self.substeps}, got {self.spread_interval}"
+                f"spreads_per_move must divide substeps={self.substeps}, got {self.spreads_per_move}"
+            )
+        _check_int("spread_coarsening", self.spread_coarsening, 1, 16)
+        if self.bed_cells % self.spread_coarsening:
+            raise ValueError(
+                f"spread_coarsening must divide bed_cells={self.bed_cells}, got {self.spread_coarsening}"
             )
         if self.mjx_pipeline not in ("particle", "full"):
             raise ValueError(f"mjx_pipeline must be 'particle' or 'full', got {self.mjx_pipeline!r}")

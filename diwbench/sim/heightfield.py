@@ -67,17 +67,56 @@ def spread(heightfield: jnp.ndarray, dt: jnp.ndarray, config: SimConfig) -> jnp.
         dh/dt = div( h^3 / (3 mu) * rho g grad h * max(0, 1 - tau_y / (rho g h |grad h|)) ),
 
     in flux form with zero flux through the bed's edges, so volume is conserved exactly (up to
-    rounding). Explicit steps are sub-cycled: as many as the stability limit
-    dt_i <= c^2 / (4 D_max) needs for the film's current largest diffusivity
-    D_max = rho g h_max^3 / (3 mu), at most `max_spread_iterations` (a `while_loop`: under vmap
-    the batch runs the largest count). If that bound binds, each face's diffusivity is capped at
-    the limit, which keeps h >= 0 and only slows the runniest films (see docs).
+    rounding). The film is stepped on a grid `spread_coarsening` (f) times coarser than the
+    heightfield (block means); each cell is then its block's new mean plus its old detail
+    (cell minus block mean), the detail scaled down where the block lost material and relaxed
+    at the fine grid's rate for sub-block modes (see the code), so every block keeps exactly
+    its coarse volume and no cell goes negative. Why: explicit steps are limited to
+    dt_i <= c^2 / (4 D_max), so a grid f times coarser needs f^2 fewer steps of f^2 fewer
+    cells; spreading the whole bed had been the costliest part of a control step.
+
+    Explicit steps are sub-cycled: as many as the stability limit needs for the film's current
+    largest diffusivity D_max = rho g h_max^3 / (3 mu), at most `max_spread_iterations` (a
+    `while_loop`: under vmap the batch runs the largest count). If that bound binds, each
+    face's diffusivity is capped at the limit, which keeps h >= 0 and only slows the runniest
+    films (see docs).
     """
-    mat = config.material
-    c = config.cell_mm
-    rho_g = mat.density_g_mm3 * config.gravity_mm_s2
     if config.max_spread_iterations == 0:
         return heightfield
+    f = config.spread_coarsening
+    if f == 1:
+        return _film_steps(heightfield, dt, config.cell_mm, config)
+    n = heightfield.shape[0]
+    m = n // f
+    blocks = heightfield.reshape(m, f, m, f)
+    coarse = jnp.mean(blocks, axis=(1, 3))
+    new = _film_steps(coarse, dt, f * config.cell_mm, config)
+    up = lambda a: a[:, None, :, None]  # noqa: E731 (block value -> its f x f cells)
+    # The block's detail (cell minus block mean, zero sum per block) is carried over, scaled
+    # down where the block lost material (so no cell goes negative) and relaxed at the rate of
+    # the slowest sub-block mode of the fine grid's film law, 4 D / c^2 with D at the block's
+    # mean height, where the detail's own slope beats the yield stress.
+    detail = blocks - up(coarse)
+    keep = jnp.where(new < coarse, new / jnp.maximum(coarse, 1e-30), 1.0)
+    mat = config.material
+    rho_g = mat.density_g_mm3 * config.gravity_mm_s2
+    c = config.cell_mm
+    diff = rho_g * coarse**3 / (3.0 * mat.viscosity_pa_s)
+    # the fine model's yield test on the block's inner faces: the detail flows if any does
+    tau_x = rho_g * 0.5 * (blocks[:, :, :, 1:] + blocks[:, :, :, :-1]) * jnp.abs(jnp.diff(blocks, axis=3)) / c
+    tau_y = rho_g * 0.5 * (blocks[:, 1:] + blocks[:, :-1]) * jnp.abs(jnp.diff(blocks, axis=1)) / c
+    tau = jnp.maximum(jnp.max(tau_x, axis=(1, 3)), jnp.max(tau_y, axis=(1, 3)))
+    yielded = jnp.maximum(0.0, 1.0 - mat.yield_stress_pa / jnp.maximum(tau, 1e-20))
+    relax = jnp.exp(-4.0 * diff * yielded * jnp.maximum(dt, 0.0) / (c * c))
+    # = new block mean + scaled detail, written so that a block at rest stays exactly as it was
+    out = blocks + up(new - coarse) + detail * up(keep * relax - 1.0)
+    return jnp.maximum(out, 0.0).reshape(n, n)
+
+
+def _film_steps(heightfield: jnp.ndarray, dt: jnp.ndarray, c: float, config: SimConfig) -> jnp.ndarray:
+    """The explicit, sub-cycled thin-film steps of `spread` on a grid of cell size c (mm)."""
+    mat = config.material
+    rho_g = mat.density_g_mm3 * config.gravity_mm_s2
     h_max = jnp.max(heightfield)
     d_max = rho_g * h_max**3 / (3.0 * mat.viscosity_pa_s)
     stable_dt = 0.9 * c * c / (4.0 * jnp.maximum(d_max, 1e-12))
@@ -98,10 +137,8 @@ def spread(heightfield: jnp.ndarray, dt: jnp.ndarray, config: SimConfig) -> jnp.
     def one(_, h):
         fx = face_flux(h[:, :-1], h[:, 1:])  # (n, n-1), from ix to ix+1
         fy = face_flux(h[:-1, :], h[1:, :])  # (n-1, n), from iy to iy+1
-        zc = jnp.zeros((h.shape[0], 1), h.dtype)
-        zr = jnp.zeros((1, h.shape[1]), h.dtype)
-        div = (jnp.concatenate([fx, zc], 1) - jnp.concatenate([zc, fx], 1)
-               + jnp.concatenate([fy, zr], 0) - jnp.concatenate([zr, fy], 0))
+        div = (jnp.pad(fx, ((0, 0), (0, 1))) - jnp.pad(fx, ((0, 0), (1, 0)))
+               + jnp.pad(fy, ((0, 1), (0, 0))) - jnp.pad(fy, ((1, 0), (0, 0))))
         return jnp.maximum(h - dti * div / c, 0.0)
 
     return jax.lax.fori_loop(0, n_iter, one, heightfield)

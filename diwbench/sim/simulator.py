@@ -104,11 +104,12 @@ class Simulator:
         return jax.jit(place)
 
     # ---- one substep -------------------------------------------------------------------------
-    def substep(self, state: SimState, tip, flow, dt, spread=None) -> SimState:
+    def substep(self, state: SimState, tip, flow, dt, spread=None, spread_dt=None) -> SimState:
         """Advance by dt (s) with the nozzle tip at `tip` (3,) mm and flow Q (mm^3/s).
 
         spread: None spreads the heightfield by dt; a bool (static, or an unbatched traced
-        scalar such as a scan index test) spreads it by `spread_interval` * dt or not at all.
+        scalar such as a scan index test) spreads it by `spread_dt` (s; default
+        `spread_interval` * dt) or not at all.
         """
         cfg = self.config
         tip = jnp.asarray(tip, jnp.float32)
@@ -124,7 +125,8 @@ class Simulator:
         if spread is None:
             h = hf.spread(h, dt, cfg)
         else:
-            h = jax.lax.cond(spread, lambda a: hf.spread(a, dt * cfg.spread_interval, cfg), lambda a: a, h)
+            by = dt * cfg.spread_interval if spread_dt is None else jnp.asarray(spread_dt, jnp.float32)
+            h = jax.lax.cond(spread, lambda a: hf.spread(a, by, cfg), lambda a: a, h)
         h = hf.plow(h, tip, cfg)
         x, v, active, age, carry, slot, n_emit = emitter.emit(
             k_emit, x, v, active, age, state.emit_carry, state.emit_slot, tip, flow, dt, cfg
