@@ -212,7 +212,7 @@ class PrintEnv(Env):
             noise=self.noise_params.init(k_noise), score=jnp.zeros(()), steps=jnp.zeros((), jnp.int32),
             key=k_ep,
         )
-        deposit = self.sim.deposit(sim_state)
+        deposit = sim_state.heightfield  # the empty bed: no particle is active yet
         C, T = self._coverage(deposit), self._target(route)
         obs = self._observation(pstate, route, deposit, T)
         metrics = self._metrics(pstate, route, deposit, C, T, jnp.ones(()))
