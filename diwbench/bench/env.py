@@ -87,9 +87,9 @@ def run(args: argparse.Namespace) -> dict:
 def stage_times(env, state, repeats: int) -> dict:
     """Median ms of each part of one batched control step (vmapped over the batch of `state`).
 
-    The parts sum to about one wrapped step: "move" (Simulator.move, the printing substeps),
-    "post_phase" (travel/settle substeps, here with every env travelling, the worst case),
-    "deposit_and_score" (deposit, coverage, score, metrics), "observation", and "reset" (a
+    The parts sum to about one wrapped step: the simulator's substeps of a step, with every
+    env printing only ("substeps_print") or printing and then travelling 1 mm
+    ("substeps_print_and_travel"), "deposit_and_score" (deposit, coverage, score, metrics), "observation", and "reset" (a
     batch of fresh episodes, run by the auto-reset whenever an env is done). Each part is its
     own compiled call, so parts that write the heightfield also pay for copying it.
     """
@@ -101,12 +101,10 @@ def stage_times(env, state, repeats: int) -> dict:
     ps = state.pipeline_state
     n = ps.s.shape[0]
 
-    def move(p):
-        return env.sim.move(p.sim, p.sim.nozzle_pos + jnp.array([0.315, 0.0, 0.0]), 1.0, 1.0, env.flow_mm3_s)
-
-    def post(p):
+    def advance(p, post):
         xy = p.sim.nozzle_pos[:2] + 1.0
-        return env._post_phase(p.sim, xy, jnp.array(True), jnp.array(False), 0.0)
+        return env._advance(p.sim, p.sim.nozzle_pos + jnp.array([0.315, 0.0, 0.0]), 1.0, 1.0, env.flow_mm3_s,
+                            xy, jnp.array(post), jnp.array(False), 0.0)
 
     def readout(p):
         route = route_lib.take(env.routes, p.slice_index)
@@ -119,8 +117,8 @@ def stage_times(env, state, repeats: int) -> dict:
         return env._observation(p, route, p.sim.heightfield, env._target(route))
 
     stages = {
-        "move": (jax.vmap(move), ps),
-        "post_phase": (jax.vmap(post), ps),
+        "substeps_print": (jax.vmap(lambda p: advance(p, False)), ps),
+        "substeps_print_and_travel": (jax.vmap(lambda p: advance(p, True)), ps),
         "deposit_and_score": (jax.vmap(readout), ps),
         "observation": (jax.vmap(observe), ps),
         "reset": (jax.vmap(env.reset), jax.random.split(jax.random.PRNGKey(3), n)),

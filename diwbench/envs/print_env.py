@@ -8,7 +8,8 @@ One control step (distance-based discretisation, Piovarci et al. 2022):
   by o, at speed v under the gantry's acceleration limit (`Simulator.move`, `substeps`
   substeps), extruding the task's flow times the flow-noise factor of this 0.315 mm.
   A step never runs past the end of a print run; when a run ends the same step then travels
-  (lift, move, lower; no flow) to the start of the next run, in `travel_substeps` substeps.
+  (lift, move, lower; no flow) to the start of the next run, in the last `travel_substeps` of
+  its `substeps` substeps (the printing move gets the others).
   The step that ends the path lifts the nozzle and lets the deposit settle `final_settle_s`.
 Observation: {"pixels/view": (84, 84, 3)} in-situ view (diwbench.envs.observation).
 Reward: the change of the privileged whole-bed score (diwbench.envs.reward) of the deposit
@@ -137,7 +138,7 @@ class PrintEnv(Env):
         self.task_id = task_id
         self.planned_speed_mm_s = _number("planned_speed_mm_s", planned_speed_mm_s, MIN_SPEED_MM_S, MAX_SPEED_MM_S, "mm/s")
         self.noise_amplitude = _number("noise", noise, 0.0, 10.0)
-        self.travel_substeps = _integer("travel_substeps", travel_substeps, 1, 256)
+        self.travel_substeps = _integer("travel_substeps", travel_substeps, 1, cfg.substeps - 1)
         self.final_settle_s = _number("final_settle_s", final_settle_s, 0.0, 600.0, "s")
         self.coverage_threshold_mm = _number("coverage_threshold_mm", coverage_threshold_mm, 1e-4, 1.0, "mm")
         self.height_scale_mm = _number("height_scale_mm", height_scale_mm, 1e-3, 10.0, "mm")
@@ -243,14 +244,13 @@ class PrintEnv(Env):
         exit_speed = jnp.where(run_done, 0.0, speed)
         # A finished env holds still: a zero-length move of no duration.
         target = jnp.where(finished, ps.sim.nozzle_pos, target)
-        sim_state = self.sim.move(ps.sim, target, speed, exit_speed, flow)
-
-        # Travel to the next run, or settle at the end of the path, or nothing (dt = 0).
+        # Then travel to the next run, or settle at the end of the path, or nothing.
         s_next = jnp.where(run_done & ~path_done, route.next_start[i_now], s_new)
         next_xy, _ = route_lib.point_at(route, s_next)
         settle = jnp.where(path_done & ~finished, self.final_settle_s, 0.0)
         travel = run_done & ~path_done & ~finished
-        sim_state = self._post_phase(sim_state, next_xy, travel, path_done & ~finished, settle)
+        sim_state = self._advance(ps.sim, target, speed, exit_speed, flow, next_xy, travel,
+                                  path_done & ~finished, settle)
 
         deposit = self.sim.deposit(sim_state)
         C, T = self._coverage(deposit), self._target(route)
@@ -268,13 +268,22 @@ class PrintEnv(Env):
         return state.replace(pipeline_state=new_ps, obs=obs, reward=reward, done=done, metrics=metrics)
 
     # ---- parts of a step ----------------------------------------------------------------------
-    def _post_phase(self, st: SimState, next_xy, travel, lift_only, settle_s) -> SimState:
-        """Travel (lift, straight move, lower) to `next_xy` if `travel`; lift and dwell
-        `settle_s` if `lift_only`; else no time passes. `travel_substeps` substeps; the
-        heightfield spreads once, at the end, by the phase's whole duration."""
+    def _advance(self, st: SimState, target, feed, exit_speed, flow, next_xy, travel, lift_only,
+                 settle_s) -> SimState:
+        """The simulator's part of a step, in `substeps` substeps: the printing move to `target`
+        (mm) at `feed` (mm/s), arriving at `exit_speed`, extruding `flow` (mm^3/s); then, if
+        `travel`, the travel (lift, straight move, lower; no flow) to `next_xy`, or, if
+        `lift_only`, a lift and a dwell of `settle_s` (s).
+
+        A step with a travel or settle phase gives it the last `travel_substeps` substeps and
+        the printing move the others, so every step takes the same number of substeps under
+        vmap (each env its own dt per phase) and no substep is spent on phases that do not
+        happen. The heightfield spreads once, at the last substep, by the step's whole duration.
+        """
         cfg = self.sim.config
         vmax, amax = cfg.gantry_max_speed_mm_s, cfg.gantry_max_accel_mm_s2
-        p0 = st.nozzle_pos
+        prof = gantry.plan_move(st.nozzle_pos, target, st.nozzle_speed, feed, exit_speed, vmax, amax)
+        p0 = target
         up = jnp.array([0.0, 0.0, self._lift_mm])
         p1 = p0 + up
         p3 = jnp.concatenate([next_xy, jnp.array([cfg.print_height_mm])])
@@ -283,26 +292,31 @@ class PrintEnv(Env):
         zero = jnp.zeros(())
         legs = [gantry.plan_move(a, b, zero, vmax, zero, vmax, amax) for a, b in ((p0, p1), (p1, p2), (p2, p3))]
         t_legs = jnp.stack([leg.duration for leg in legs])
-        active = travel | lift_only
-        total = jnp.where(active, jnp.sum(t_legs) + settle_s, 0.0)
-        k = self.travel_substeps
-        dt = total / k
         bounds = jnp.cumsum(t_legs)
+        post = travel | lift_only
+        t_post = jnp.where(post, bounds[-1] + settle_s, 0.0)
+        k_all, k_post = cfg.substeps, self.travel_substeps
+        k_print = jnp.where(post, k_all - k_post, k_all)
+        dt_print = prof.duration / k_print
+        dt_post = t_post / k_post
+        total = prof.duration + t_post
 
-        def tip_at(t):
+        def post_tip(t):
             pa, _ = gantry.position_at(legs[0], t)
             pb, _ = gantry.position_at(legs[1], t - bounds[0])
             pc, _ = gantry.position_at(legs[2], t - bounds[1])
             return jnp.where(t < bounds[0], pa, jnp.where(t < bounds[1], pb, pc))
 
         def body(s, i):
-            tip = jnp.where(active, tip_at((i + 1) * dt), p0)
-            # the film spreads once, by the whole phase's time, at its last substep
-            return self.sim.substep(s, tip, 0.0, dt, spread=i == k - 1, spread_dt=total), None
+            printing = i < k_print
+            tip_print, speed = gantry.position_at(prof, (i + 1) * dt_print)
+            tip = jnp.where(printing, tip_print, post_tip((i + 1 - k_print) * dt_post))
+            dt = jnp.where(printing, dt_print, dt_post)
+            s = self.sim.substep(s, tip, jnp.where(printing, flow, 0.0), dt, spread=i == k_all - 1, spread_dt=total)
+            return s.replace(nozzle_speed=jnp.where(printing, speed, 0.0)), None
 
-        st, _ = jax.lax.scan(body, st, jnp.arange(k))
-        end = jnp.where(active, p3, p0)
-        return st.replace(nozzle_pos=end, nozzle_speed=jnp.where(active, 0.0, st.nozzle_speed))
+        st, _ = jax.lax.scan(body, st, jnp.arange(k_all))
+        return st.replace(nozzle_pos=jnp.where(post, p3, target), nozzle_speed=jnp.where(post, 0.0, prof.v1))
 
     def _coverage(self, deposit):
         return reward_lib.coverage(deposit, self.coverage_threshold_mm)
