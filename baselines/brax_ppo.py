@@ -523,6 +523,7 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
     from rich.console import Console
 
     console = console or Console(stderr=True)
+    out = os.path.abspath(out)  # Orbax writes checkpoints only to absolute paths
     cfg_path = os.path.join(out, "config.json")
     done = 0
     restore_path = None
