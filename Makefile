@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: demo test bench-sim clean
+.PHONY: demo test bench-sim proof clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,6 +20,17 @@ test: $(VENV)/.installed
 
 bench-sim: $(VENV)/.installed
 	$(PY) -m diwbench.bench sim --json out/bench_sim.json
+
+# The PPO proof run of docs/results.md on the local GPU(s): train TASK for 4M steps, evaluate on
+# the held-out slices against the path planner, time the policy. Run dir: runs/$(TASK)-proof.
+TASK ?= Outline-Noisy-v0
+RUN ?= runs/$(TASK)-proof
+proof: $(VENV)/.installed
+	$(PY) -m baselines.brax_ppo --task $(TASK) --num-envs 1024 --anneal-segments 2 --epochs-per-segment 1 \
+		--out $(RUN) --json $(RUN)/train_summary.json
+	$(PY) -m baselines.brax_ppo eval --checkpoint $(RUN) --split heldout \
+		--json $(RUN)/eval_heldout.json --png $(RUN)/eval_heldout.png
+	$(PY) -m diwbench.bench policy --checkpoint $(RUN) --json $(RUN)/latency.json
 
 clean:
 	rm -rf $(VENV) out
