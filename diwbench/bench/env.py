@@ -89,9 +89,10 @@ def stage_times(env, state, repeats: int) -> dict:
 
     The parts sum to about one wrapped step: the simulator's substeps of a step, with every
     env printing only ("substeps_print") or printing and then travelling 1 mm
-    ("substeps_print_and_travel"), "deposit_and_score" (deposit, coverage, score, metrics), "observation", and "reset" (a
-    batch of fresh episodes, run by the auto-reset whenever an env is done). Each part is its
-    own compiled call, so parts that write the heightfield also pay for copying it.
+    ("substeps_print_and_travel"); "deposit_and_score" (deposit, coverage, score, metrics);
+    "observation"; and "reset" (a batch of fresh episodes, run by the auto-reset whenever an
+    env is done). Each part is its own compiled call, so parts that write the heightfield also
+    pay for copying it.
     """
     import jax
     import jax.numpy as jnp

@@ -5,8 +5,9 @@ One control step (distance-based discretisation, Piovarci et al. 2022):
   action a in [-1, 1]^2 -> nozzle speed v = 0.2 + (a0 + 1) / 2 * 1.8 mm/s and sideways offset
   o = 0.315 * a1 mm (left of the print direction); the nozzle moves straight to the point
   0.315 mm further along the planned path (arc length; corners are cut by the chord), shifted
-  by o, at speed v under the gantry's acceleration limit (`Simulator.move`, `substeps`
-  substeps), extruding the task's flow times the flow-noise factor of this 0.315 mm.
+  by o, at speed v under the gantry's acceleration limit (the trapezoid of
+  `diwbench.sim.gantry`, as in `Simulator.move`), extruding the task's flow times the
+  flow-noise factor of this 0.315 mm, in `substeps` simulator substeps.
   A step never runs past the end of a print run; when a run ends the same step then travels
   (lift, move, lower; no flow) to the start of the next run, in the last `travel_substeps` of
   its `substeps` substeps (the printing move gets the others).
