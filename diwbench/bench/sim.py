@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> dict:
             if args.breakdown and not any("stages_ms" in c for c in cells):
                 console.print("[dim]timing the stages of one substep[/dim]")
                 cells[-1]["stages_ms"] = stage_times(sim, states, start, args.repeats)
-            del out, states
+            out = states = None  # free the batch before the next cell
             if args.json:  # keep what is measured if a later, larger cell runs out of time
                 write_json(args.json, _result(info, args, cells, partial=True))
     return _result(info, args, cells, partial=False)
