@@ -154,10 +154,17 @@ TINY = dict(
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
-    out = str(tmp_path_factory.mktemp("ppo_tiny"))
+    """A tiny run, given a relative run directory (Orbax writes only to absolute paths, so
+    the trainer must make it absolute; the summary's paths show that it did)."""
+    base = str(tmp_path_factory.mktemp("ppo_tiny"))
     cfg = PPOConfig(**TINY)
-    summary, params = brax_ppo.train_with_params(cfg, out, progress=False)
-    return out, cfg, summary, params
+    cwd = os.getcwd()
+    os.chdir(base)
+    try:
+        summary, params = brax_ppo.train_with_params(cfg, "run", progress=False)
+    finally:
+        os.chdir(cwd)
+    return os.path.join(base, "run"), cfg, summary, params
 
 
 def test_tiny_training_run_dir(tiny_run):
