@@ -639,13 +639,11 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
 
 
 def _write_json(path: str, obj: Any) -> None:
+    """Atomic JSON write (diwbench.bench.common.write_json) of `obj` made JSON-safe."""
     from baselines.evaluation_stats import json_safe
+    from diwbench.bench.common import write_json
 
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(json_safe(obj), f, indent=2)
-        f.write("\n")
-    os.replace(tmp, path)
+    write_json(path, json_safe(obj))
 
 
 # --------------------------------------------------------------------------------------------

@@ -26,7 +26,7 @@ import numpy as np
 
 from diwbench.bench.common import write_json
 from diwbench.sim.measure import bead_widths
-from diwbench.sim.printing import MoveTable, dwell_table, move_table, plan_polyline, volume_flow_mm3_s
+from diwbench.sim.printing import line_table, volume_flow_mm3_s
 
 DEFAULT_PATH = Path(__file__).resolve().parent / "calibration.json"
 DEFAULT_SPEEDS = (0.6, 1.0, 1.6)
@@ -50,24 +50,14 @@ def signature(env) -> dict[str, Any]:
 
 def _line_tables(env, speeds, flows, length_mm):
     cfg = env.sim.config
-    z = cfg.print_height_mm
     c = 0.5 * cfg.bed_size_mm
-    a = np.array([c - 0.5 * length_mm, c, z], np.float32)
-    b = np.array([c + 0.5 * length_mm, c, z], np.float32)
-    tables = []
-    for v, q in zip(speeds, flows):
-        tg, ex = plan_polyline(np.stack([a, b]), float(v), cfg.gantry_max_accel_mm_s2)
-        t = move_table(tg, float(v), ex, float(q))
-        lift = b + np.array([0, 0, 1.0], np.float32)
-        rest = move_table(lift[None], 1.0, 0.0, 0.0)
-        settle = dwell_table(lift, max(env.final_settle_s, 0.32))
-        tables.append(MoveTable.concat(t, rest, settle))
-    n = max(t.target.shape[0] for t in tables)
-    for i, t in enumerate(tables):  # pad with zero-length, zero-duration moves
-        m = t.target.shape[0]
-        if m < n:
-            pad = move_table(np.repeat(t.target[-1:], n - m, 0), 1.0, 0.0, 0.0, 0.0)
-            tables[i] = MoveTable.concat(t, pad)
+    a, b = (c - 0.5 * length_mm, c), (c + 0.5 * length_mm, c)
+    settle = max(env.final_settle_s, 0.32)
+    tables = [line_table(cfg, a, b, float(v), float(q), settle) for v, q in zip(speeds, flows)]
+    n = max(t.n_moves for t in tables)
+    tables = [t.padded(n) for t in tables]
+    a = np.array([*a, cfg.print_height_mm], np.float32)
+    b = np.array([*b, cfg.print_height_mm], np.float32)
     stacked = jax.tree_util.tree_map(lambda *x: jnp.asarray(np.stack(x)), *tables)
     return stacked, a, b
 

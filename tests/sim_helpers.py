@@ -6,10 +6,10 @@ import functools
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from diwbench.sim.config import SimConfig
-from diwbench.sim.printing import MoveTable, dwell_table, move_table, plan_polyline, run_moves
+from diwbench.sim.printing import MoveTable, run_moves
+from diwbench.sim.printing import line_table as printing_line_table
 from diwbench.sim.simulator import Simulator
 
 SMALL = SimConfig(pool_size=256, bed_size_mm=6.0, bed_cells=160)
@@ -22,16 +22,7 @@ def small_sim(**overrides) -> Simulator:
 
 def line_table(sim: Simulator, start, end, feed, flow, settle_s=0.0) -> MoveTable:
     """Print the line start -> end at `feed` and `flow`, lift 1 mm, settle for `settle_s`."""
-    z = sim.config.print_height_mm
-    a = np.array([*start, z], np.float32)
-    b = np.array([*end, z], np.float32)
-    tg, ex = plan_polyline(np.stack([a, b]), feed, sim.config.gantry_max_accel_mm_s2)
-    table = move_table(tg, feed, ex, flow)
-    lift = b + np.array([0, 0, 1.0], np.float32)
-    table = MoveTable.concat(table, move_table(lift[None], 1.0, 0.0, 0.0))
-    if settle_s > 0:
-        table = MoveTable.concat(table, dwell_table(lift, settle_s))
-    return table
+    return printing_line_table(sim.config, start, end, feed, flow, settle_s)
 
 
 def print_line(sim: Simulator, start, end, feed, flow, settle_s=0.0, seed=0):

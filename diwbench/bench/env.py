@@ -109,9 +109,8 @@ def stage_times(env, state, repeats: int) -> dict:
 
     def readout(p):
         route = route_lib.take(env.routes, p.slice_index)
-        deposit = env.sim.deposit(p.sim)
-        C, T = env._coverage(deposit), env._target(route)
-        return env._score(deposit, C, T), env._metrics(p, route, deposit, C, T, jnp.ones(()))
+        deposit, C, T, score = env._deposit_and_score(p.sim, route)
+        return score, env._metrics(p, route, deposit, C, T, jnp.ones(()))
 
     def observe(p):
         route = route_lib.take(env.routes, p.slice_index)

@@ -253,9 +253,7 @@ class PrintEnv(Env):
         sim_state = self._advance(ps.sim, target, speed, exit_speed, flow, next_xy, travel,
                                   path_done & ~finished, settle)
 
-        deposit = self.sim.deposit(sim_state)
-        C, T = self._coverage(deposit), self._target(route)
-        score = self._score(deposit, C, T)
+        deposit, C, T, score = self._deposit_and_score(sim_state, route)
         reward = jnp.where(finished, 0.0, (score - ps.score) * self.reward_scale)
         s_after = jnp.where(finished, ps.s, s_next)
         new_ps = ps.replace(
@@ -318,6 +316,12 @@ class PrintEnv(Env):
 
         st, _ = jax.lax.scan(body, st, jnp.arange(k_all))
         return st.replace(nozzle_pos=jnp.where(post, p3, target), nozzle_speed=jnp.where(post, 0.0, prof.v1))
+
+    def _deposit_and_score(self, sim_state: SimState, route):
+        """The deposit (n, n) mm, its coverage C, the target T and the whole-bed score (mm^2)."""
+        deposit = self.sim.deposit(sim_state)
+        C, T = self._coverage(deposit), self._target(route)
+        return deposit, C, T, self._score(deposit, C, T)
 
     def _coverage(self, deposit):
         return reward_lib.coverage(deposit, self.coverage_threshold_mm)

@@ -102,11 +102,14 @@ def spread(heightfield: jnp.ndarray, dt: jnp.ndarray, config: SimConfig) -> jnp.
     rho_g = mat.density_g_mm3 * config.gravity_mm_s2
     c = config.cell_mm
     diff = rho_g * coarse**3 / (3.0 * mat.viscosity_pa_s)
-    # the fine model's yield test on the block's inner faces: the detail flows if any does
-    tau_x = rho_g * 0.5 * (blocks[:, :, :, 1:] + blocks[:, :, :, :-1]) * jnp.abs(jnp.diff(blocks, axis=3)) / c
-    tau_y = rho_g * 0.5 * (blocks[:, 1:] + blocks[:, :-1]) * jnp.abs(jnp.diff(blocks, axis=1)) / c
-    tau = jnp.maximum(jnp.max(tau_x, axis=(1, 3)), jnp.max(tau_y, axis=(1, 3)))
-    yielded = jnp.maximum(0.0, 1.0 - mat.yield_stress_pa / jnp.maximum(tau, 1e-20))
+    if mat.yield_stress_pa > 0:
+        # the fine model's yield test on the block's inner faces: the detail flows if any does
+        tau_x = rho_g * 0.5 * (blocks[:, :, :, 1:] + blocks[:, :, :, :-1]) * jnp.abs(jnp.diff(blocks, axis=3)) / c
+        tau_y = rho_g * 0.5 * (blocks[:, 1:] + blocks[:, :-1]) * jnp.abs(jnp.diff(blocks, axis=1)) / c
+        tau = jnp.maximum(jnp.max(tau_x, axis=(1, 3)), jnp.max(tau_y, axis=(1, 3)))
+        yielded = jnp.maximum(0.0, 1.0 - mat.yield_stress_pa / jnp.maximum(tau, 1e-20))
+    else:  # a Newtonian ink: the detail always flows (the test above would give exactly 1)
+        yielded = 1.0
     relax = jnp.exp(-4.0 * diff * yielded * jnp.maximum(dt, 0.0) / (c * c))
     # = new block mean + scaled detail, written so that a block at rest stays exactly as it was
     out = blocks + up(new - coarse) + detail * up(keep * relax - 1.0)

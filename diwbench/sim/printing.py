@@ -81,6 +81,14 @@ class MoveTable:
     def concat(*tables: "MoveTable") -> "MoveTable":
         return jax.tree_util.tree_map(lambda *a: np.concatenate(a), *tables)
 
+    def padded(self, n: int) -> "MoveTable":
+        """This table grown to `n` moves with zero-length, zero-duration moves at its last
+        target (they take no time), e.g. to stack tables or fill a compiled chunk."""
+        m = self.n_moves
+        if m >= n:
+            return self
+        return MoveTable.concat(self, move_table(np.repeat(np.asarray(self.target[-1:]), n - m, 0), 1.0, 0.0, 0.0, 0.0))
+
 
 def move_table(targets, feed, exit_speeds, flow, min_duration=0.0) -> MoveTable:
     """A `MoveTable` from targets (M, 3) and per-move or scalar speeds, flows and durations."""
@@ -96,6 +104,21 @@ def dwell_table(position, duration_s: float, chunk_s: float = 0.32) -> MoveTable
     return move_table(np.repeat(np.asarray(position, np.float32)[None], n, 0), 1.0, 0.0, 0.0, duration_s / n)
 
 
+def line_table(config, start, end, feed: float, flow: float, settle_s: float = 0.0) -> MoveTable:
+    """Print the straight line `start` -> `end` ((2,) mm, at print height) at `feed` (mm/s) and
+    `flow` (mm^3/s), lift 1 mm, then settle for `settle_s` (s; none if 0). `config`: SimConfig."""
+    z = config.print_height_mm
+    a = np.array([*start, z], np.float32)
+    b = np.array([*end, z], np.float32)
+    tg, ex = plan_polyline(np.stack([a, b]), feed, config.gantry_max_accel_mm_s2)
+    table = move_table(tg, feed, ex, flow)
+    lift = b + np.array([0, 0, 1.0], np.float32)
+    table = MoveTable.concat(table, move_table(lift[None], 1.0, 0.0, 0.0))
+    if settle_s > 0:
+        table = MoveTable.concat(table, dwell_table(lift, settle_s))
+    return table
+
+
 def run_moves(
     sim: Simulator, state: SimState, table: MoveTable, *, chunk: int = 8,
     on_chunk: Callable[[int, SimState], None] | None = None,
@@ -109,9 +132,7 @@ def run_moves(
     while done < m:
         part = jax.tree_util.tree_map(lambda a: np.asarray(a[done : done + chunk]), table)
         real = part.target.shape[0]
-        if real < chunk:
-            pad = move_table(np.repeat(part.target[-1:], chunk - real, 0), 1.0, 0.0, 0.0, 0.0)
-            part = MoveTable.concat(part, pad)
+        part = part.padded(chunk)
         state = fn(state, jax.tree_util.tree_map(jnp.asarray, part))
         done += real
         if on_chunk is not None:
