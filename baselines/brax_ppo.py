@@ -88,6 +88,8 @@ class PPOConfig:
     conv_kernels: tuple[int, ...] = (8, 4, 3)
     conv_strides: tuple[int, ...] = (4, 2, 1)
     hidden_sizes: tuple[int, ...] = (512,)
+    action_distribution: str = "normal"  # or "tanh_normal" (see network_factory)
+    init_action_std: float = 0.3  # the "normal" policy's std at the start (actions in [-1, 1])
     env_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def validate(self, device_count: int = 1) -> "PPOConfig":
@@ -111,6 +113,11 @@ class PPOConfig:
                              f"{self.conv_channels}, {self.conv_kernels}, {self.conv_strides}")
         if not self.hidden_sizes:
             raise ValueError("hidden_sizes must name at least one dense layer")
+        if self.action_distribution not in ("normal", "tanh_normal"):
+            raise ValueError(f"action_distribution must be 'normal' or 'tanh_normal', got {self.action_distribution!r}")
+        if not 0.01 <= self.init_action_std <= 10.0:
+            raise ValueError(f"init_action_std must be in [0.01, 10] (std of the actions in [-1, 1]), "
+                             f"got {self.init_action_std}")
         if self.num_envs % device_count:
             raise ValueError(f"num_envs ({self.num_envs}) must be divisible by the number of local devices "
                              f"({device_count}): each device steps num_envs / devices environments")
@@ -140,7 +147,18 @@ class PPOConfig:
 def network_factory(cfg: PPOConfig) -> Callable:
     """Brax's `make_ppo_networks_vision` with every architectural choice set explicitly (the
     factory's own defaults differ: SAME padding, global average pooling, swish MLP, 256x256).
-    Activations and initialisers are given by registered name so checkpoints can name them."""
+    Activations and initialisers are given by registered name so checkpoints can name them.
+
+    Action distribution (`cfg.action_distribution`):
+      "normal" (default): a Gaussian with a learned, state-independent std per action,
+        starting at `cfg.init_action_std` (0.3), whose samples the environment clips to
+        [-1, 1]; the deterministic policy is the clipped mean. This is the paper's set-up
+        (Stable-Baselines3's PPO: diagonal Gaussian, actions clipped to their bounds).
+      "tanh_normal": Brax's default, tanh of a Gaussian whose std is a second output of the
+        last layer (softplus + 0.001): state-dependent and about 0.69 at the start, whatever
+        `init_action_std` says. Our first proof runs used it; their sampled actions were
+        dominated by this noise (docs/results.md).
+    """
     from brax.training.agents.ppo import networks_vision
 
     return functools.partial(
@@ -157,7 +175,9 @@ def network_factory(cfg: PPOConfig) -> Callable:
         cnn_max_pool=False,
         cnn_kernel_init_fn="lecun_normal",
         normalise_channels=False,
-        distribution_type="tanh_normal",  # actions in [-1, 1]
+        distribution_type=cfg.action_distribution,
+        **({"noise_std_type": "log", "init_noise_std": float(cfg.init_action_std), "state_dependent_std": False}
+           if cfg.action_distribution == "normal" else {}),
     )
 
 
@@ -561,8 +581,11 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
         "steps_per_training_step": cfg.steps_per_training_step, "total_steps": total, "segments": segments,
         "annealing": ("learning rate: linear to 0 per minibatch update (optax schedule given to Brax's Adam); "
                       "entropy cost: constant per segment at the linear schedule's midpoint value"),
-        "network": "make_ppo_networks_vision: conv %s kernels %s strides %s VALID, flatten, dense %s, ReLU, tanh-normal"
-                   % (list(cfg.conv_channels), list(cfg.conv_kernels), list(cfg.conv_strides), list(cfg.hidden_sizes)),
+        "network": "make_ppo_networks_vision: conv %s kernels %s strides %s VALID, flatten, dense %s, ReLU, %s actions%s"
+                   % (list(cfg.conv_channels), list(cfg.conv_kernels), list(cfg.conv_strides), list(cfg.hidden_sizes),
+                      cfg.action_distribution.replace("_", "-"),
+                      f" (initial std {cfg.init_action_std:g}, state-independent, clipped to [-1, 1] by the env)"
+                      if cfg.action_distribution == "normal" else ""),
     }
     os.makedirs(out, exist_ok=True)
     if not resume or not os.path.isfile(cfg_path):
@@ -797,6 +820,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--conv-kernels", type=_ints, default=d.conv_kernels, help="e.g. 8,4,3")
     t.add_argument("--conv-strides", type=_ints, default=d.conv_strides, help="e.g. 4,2,1")
     t.add_argument("--hidden", type=_ints, default=d.hidden_sizes, help="dense layer sizes, e.g. 512")
+    t.add_argument("--action-distribution", default=d.action_distribution, choices=["normal", "tanh_normal"],
+                   help="Gaussian clipped by the env, state-independent std (default), or Brax's tanh-normal")
+    t.add_argument("--init-action-std", type=float, default=d.init_action_std,
+                   help="initial std of the 'normal' policy's actions in [-1, 1] (default 0.3)")
     t.add_argument("--env", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
                    help="an override for diwbench.make (JSON value), repeatable")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -856,7 +883,8 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             max_grad_norm=args.max_grad_norm if args.max_grad_norm and args.max_grad_norm > 0 else None,
             anneal_segments=args.anneal_segments, epochs_per_segment=args.epochs_per_segment,
             num_eval_envs=args.num_eval_envs, conv_channels=args.conv_channels, conv_kernels=args.conv_kernels,
-            conv_strides=args.conv_strides, hidden_sizes=args.hidden, env_overrides=dict(args.env),
+            conv_strides=args.conv_strides, hidden_sizes=args.hidden, init_action_std=args.init_action_std,
+            action_distribution=args.action_distribution, env_overrides=dict(args.env),
         )
         result = train(cfg, out, resume=args.resume, progress=not args.no_progress)
     from baselines.evaluation_stats import json_safe

@@ -86,9 +86,33 @@ def test_network_is_mnih_2015():
     kernels = [s for s in shapes if len(s) == 4]
     dense = [s for s in shapes if len(s) == 2]
     assert sorted(kernels) == sorted([(8, 8, 3, 32), (4, 4, 32, 64), (3, 3, 64, 64)])
-    assert sorted(dense) == sorted([(3136, 512), (512, 4)])  # 4 = mean and scale of 2 actions
+    assert sorted(dense) == sorted([(3136, 512), (512, 2)])  # the means of 2 actions (std: a parameter)
     vshapes = jax.eval_shape(net.value_network.init, jax.random.PRNGKey(0))
     assert sorted(s.shape for s in jax.tree_util.tree_leaves(vshapes) if s.ndim == 2) == sorted([(3136, 512), (512, 1)])
+
+
+@pytest.mark.parametrize("std", [0.3, 1.0])
+def test_initial_action_noise_is_the_configured_std(std):
+    """The default Gaussian policy starts with the configured, state-independent std."""
+    net = brax_ppo.network_factory(PPOConfig(task="x", init_action_std=std))({"pixels/view": (84, 84, 3)}, 2)
+    params = net.policy_network.init(jax.random.PRNGKey(0))
+    obs = {"pixels/view": jax.random.uniform(jax.random.PRNGKey(1), (3, 84, 84, 3))}
+    out = net.policy_network.apply(None, params, obs)
+    scale = net.parametric_action_distribution.create_dist(out).scale
+    np.testing.assert_allclose(np.asarray(scale), std, rtol=1e-5)
+    assert scale.shape == (3, 2)
+
+
+def test_tanh_normal_is_still_available():
+    net = brax_ppo.network_factory(PPOConfig(task="x", action_distribution="tanh_normal"))({"pixels/view": (84, 84, 3)}, 2)
+    shapes = jax.tree_util.tree_leaves(jax.eval_shape(net.policy_network.init, jax.random.PRNGKey(0)))
+    assert (512, 4) in [s.shape for s in shapes]  # mean and scale of 2 actions from the last layer
+
+
+@pytest.mark.parametrize("field,value", [("init_action_std", 0.0), ("action_distribution", "beta")])
+def test_bad_action_noise_is_named(field, value):
+    with pytest.raises(ValueError, match=field):
+        PPOConfig(task="x", **{field: value}).validate()
 
 
 def test_segments_anneal_entropy_linearly():
