@@ -27,6 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pipeline", default="particle", choices=["particle", "full"], help="MJX step variant")
     parser.add_argument("--breakdown", action="store_true",
                         help="also time each stage of one substep (at the first pool size and batch size)")
+    parser.add_argument("--profile", metavar="DIR",
+                        help="also trace one move of the first cell with jax.profiler into DIR and report its "
+                             "kernels by source line (diwbench.bench.kernel_profile)")
+    parser.add_argument("--profile-top", type=int, default=30, help="rows of the kernel profile (default 30)")
 
 
 def initial_bead(config, n: int, start_xy) -> np.ndarray:
@@ -98,10 +102,40 @@ def run(args: argparse.Namespace) -> dict:
             if args.breakdown and not any("stages_ms" in c for c in cells):
                 console.print("[dim]timing the stages of one substep[/dim]")
                 cells[-1]["stages_ms"] = stage_times(sim, states, start, args.repeats)
+            if args.profile and not any("profile" in c for c in cells):
+                console.print(f"[dim]tracing one move into {args.profile}[/dim]")
+                prof = profile_move(step, states, targets, args.profile, args.profile_top)
+                cells[-1]["profile"] = prof
+                print_profile(console, prof, cfg.substeps)
             out = states = None  # free the batch before the next cell
             if args.json:  # keep what is measured if a later, larger cell runs out of time
                 write_json(args.json, _result(info, args, cells, partial=True))
     return _result(info, args, cells, partial=False)
+
+
+def profile_move(step, states, targets, log_dir: str, top: int) -> dict:
+    """Kernel time of one move (ms), by source line and by kernel (see kernel_profile)."""
+    import jax
+
+    from diwbench.bench.kernel_profile import kernel_profile
+
+    compiled = step.lower(states, targets).compile()
+    return kernel_profile(compiled, lambda: jax.block_until_ready(compiled(states, targets)), log_dir,
+                          calls=3, top=top)
+
+
+def print_profile(console, prof: dict, substeps: int) -> None:
+    """The by-source table of a kernel profile, in ms per move and per substep."""
+    from rich.table import Table
+
+    table = Table(title=f"kernel time by source line: {prof['kernel_ms_per_call']:.2f} ms per move "
+                        f"({prof['events_from']} events)")
+    for col in ("source", "ms/move", "ms/substep", "share", "launches"):
+        table.add_column(col, justify="left" if col == "source" else "right")
+    for row in prof["by_source"]:
+        table.add_row(row["source"], f"{row['ms']:.3f}", f"{row['ms'] / substeps:.3f}",
+                      f"{100 * row['share']:.1f}%", str(row["launches"]))
+    console.print(table)
 
 
 def stage_times(sim, states, tip, repeats: int) -> dict:
