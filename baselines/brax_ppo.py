@@ -315,7 +315,9 @@ def find_run_config(path: str) -> dict[str, Any] | None:
 
 class Policy:
     """A trained policy: `policy(obs) -> action` (2,) in [-1, 1] for one unbatched observation
-    dict {"pixels/view": (84, 84, 3)}, jit-compiled; `batched(obs, key) -> actions` (n, 2)."""
+    dict {"pixels/view": (84, 84, 3)}, jit-compiled; `batched(obs, key) -> actions` (n, 2).
+    Actions are clipped to [-1, 1] as the environment clips them (a Gaussian policy's mean or
+    samples may lie outside; a tanh-normal's never do)."""
 
     def __init__(self, infer: Callable, step_dir: str, step: int, observation_size: Any, deterministic: bool):
         import jax
@@ -326,10 +328,10 @@ class Policy:
 
         def single(obs):
             batched = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32)[None], obs)
-            return infer(batched, key0)[0][0]
+            return jnp.clip(infer(batched, key0)[0][0], -1.0, 1.0)
 
         self._single = jax.jit(single)
-        self.batched = jax.jit(lambda obs, key: infer(obs, key)[0])
+        self.batched = jax.jit(lambda obs, key: jnp.clip(infer(obs, key)[0], -1.0, 1.0))
 
     def __call__(self, obs):
         return self._single(obs)
@@ -337,7 +339,7 @@ class Policy:
 
 def load_policy(checkpoint: str, deterministic: bool = True) -> Policy:
     """The policy of the last checkpoint under `checkpoint` (run dir, checkpoints dir or a step
-    dir); deterministic = the mode of the action distribution (tanh of its mean)."""
+    dir); deterministic = the mode of the action distribution (its mean, or tanh of it)."""
     brax_compat.apply()
     step, step_dir = latest_checkpoint(checkpoint)
     run = find_run_config(step_dir)

@@ -218,6 +218,7 @@ def test_tiny_checkpoint_loads_to_the_trained_actions(tiny_run):
     obs = {"pixels/view": jax.random.uniform(jax.random.PRNGKey(5), (2, 84, 84, 3))}
     net = brax_ppo.network_factory(cfg)({"pixels/view": (84, 84, 3)}, 2)
     expected, _ = ppo_networks.make_inference_fn(net)(params, deterministic=True)(obs, jax.random.PRNGKey(0))
+    expected = jnp.clip(expected, -1.0, 1.0)
     policy = brax_ppo.load_policy(out)
     assert policy.step == 128
     for i in range(2):
@@ -226,6 +227,18 @@ def test_tiny_checkpoint_loads_to_the_trained_actions(tiny_run):
         np.testing.assert_allclose(np.asarray(a), np.asarray(expected[i]), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(np.asarray(policy.batched(obs, jax.random.PRNGKey(1))), np.asarray(expected),
                                rtol=1e-5, atol=1e-6)
+
+
+def test_policy_actions_are_clipped_to_the_action_box():
+    """A Gaussian policy's mean may leave [-1, 1]; Policy clips it as the environment does."""
+    def infer(obs, key):
+        n = obs["pixels/view"].shape[0]
+        return jnp.tile(jnp.array([[3.0, -0.5]]), (n, 1)), {}
+
+    policy = brax_ppo.Policy(infer, "step", 0, {"pixels/view": (84, 84, 3)}, True)
+    np.testing.assert_allclose(np.asarray(policy({"pixels/view": np.zeros((84, 84, 3))})), [1.0, -0.5])
+    batch = policy.batched({"pixels/view": jnp.zeros((3, 84, 84, 3))}, jax.random.PRNGKey(0))
+    np.testing.assert_allclose(np.asarray(batch), [[1.0, -0.5]] * 3)
 
 
 def test_tiny_eval_two_slices(tiny_run, tmp_path):
