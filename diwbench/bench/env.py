@@ -90,9 +90,11 @@ def stage_times(env, state, repeats: int) -> dict:
     The parts sum to about one wrapped step: the simulator's substeps of a step, with every
     env printing only ("substeps_print") or printing and then travelling 1 mm
     ("substeps_print_and_travel"); "deposit_and_score" (deposit, coverage, score, metrics);
-    "observation"; and "reset" (a batch of fresh episodes, run by the auto-reset whenever an
-    env is done). Each part is its own compiled call, so parts that write the heightfield also
-    pay for copying it.
+    "observation"; and the auto-reset's two ways of starting fresh episodes
+    (`FreshAutoResetWrapper`): "reset_group", the group of max(1, N // 16) envs it resets on a
+    step where that many or fewer are done, and "reset_whole_batch", all N envs, for a bigger
+    burst (a step where none is done resets nothing). Each part is its own compiled call, so
+    parts that write the heightfield also pay for copying it.
     """
     import jax
     import jax.numpy as jnp
@@ -121,7 +123,8 @@ def stage_times(env, state, repeats: int) -> dict:
         "substeps_print_and_travel": (jax.vmap(lambda p: advance(p, True)), ps),
         "deposit_and_score": (jax.vmap(readout), ps),
         "observation": (jax.vmap(observe), ps),
-        "reset": (jax.vmap(env.reset), jax.random.split(jax.random.PRNGKey(3), n)),
+        "reset_group": (jax.vmap(env.reset), jax.random.split(jax.random.PRNGKey(3), max(1, n // 16))),
+        "reset_whole_batch": (jax.vmap(env.reset), jax.random.split(jax.random.PRNGKey(3), n)),
     }
     out = {}
     for name, (fn, arg) in stages.items():
