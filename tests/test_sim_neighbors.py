@@ -65,3 +65,26 @@ def test_compacted_lists_keep_every_pair_within_the_kernel():
     cand, _ = grid_candidates(x, active, CFG.replace(neighbors_per_row=64))
     _, overflow = compact_candidates(x, cand, CFG)
     assert int(overflow) > 0
+
+
+def test_compaction_matches_a_loop_reference_when_lists_overflow():
+    """Per particle: the candidates within H (1 + skin), in grid order, the first K of them,
+    padded with P; overflow = the largest count beyond K."""
+    from diwbench.sim.neighbors import NEIGHBOR_SKIN, compact_candidates
+
+    cfg = CFG.replace(max_neighbors=6)
+    x, active = _random_cloud(2, cfg.pool_size, packing=3.0)
+    cand, _ = grid_candidates(x, active, cfg)
+    compact, overflow = jax.jit(compact_candidates, static_argnums=2)(x, cand, cfg)
+    xs, cs, p, k = np.asarray(x), np.asarray(cand), cfg.pool_size, cfg.max_neighbors
+    r2 = (cfg.kernel_radius_mm * (1.0 + NEIGHBOR_SKIN)) ** 2
+    expected = np.full((p, k), p, cs.dtype)
+    most = 0
+    for i in range(p):
+        kept = [j for j in cs[i] if j < p and j != i and np.sum((xs[i] - xs[j]) ** 2) < r2]
+        most = max(most, len(kept))
+        expected[i, :min(k, len(kept))] = kept[:k]
+    assert most > k  # the lists really overflow
+    assert compact.dtype == cand.dtype
+    np.testing.assert_array_equal(np.asarray(compact), expected)
+    assert int(overflow) == most - k

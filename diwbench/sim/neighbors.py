@@ -93,11 +93,16 @@ def compact_candidates(positions: jnp.ndarray, candidates: jnp.ndarray, config: 
     keep = (jnp.sum(d * d, axis=-1) < radius * radius) & (candidates < p)
     keep = keep & (candidates != jnp.arange(p, dtype=itype)[:, None])
     count = jnp.cumsum(keep, axis=1, dtype=itype)  # at most M <= 32767 (static shape)
-    slot = jnp.minimum(jnp.where(keep, count - 1, k), k)  # k = the discard column
+    # Kept candidate j goes to column count_j - 1; the others, and kept ones beyond K, to
+    # column K + j, past the end: dropped without a write. So every index of a row is
+    # distinct (kept columns rise with j) and the scatter needs no atomics or ordering
+    # (with a shared discard column, the ~130 dropped writes of a row would collide).
+    col = jnp.arange(m, dtype=jnp.int32)
+    slot = jnp.where(keep & (count <= k), count.astype(jnp.int32) - 1, k + col)
     rows = jnp.broadcast_to(jnp.arange(p)[:, None], slot.shape)
-    out = jnp.full((p, k + 1), p, itype).at[rows, slot].set(candidates, mode="drop")
+    out = jnp.full((p, k), p, itype).at[rows, slot].set(candidates, mode="drop", unique_indices=True)
     overflow = jnp.max(count[:, -1].astype(jnp.int32)) - k
-    return out[:, :k], jnp.maximum(overflow, 0).astype(jnp.int32)
+    return out, jnp.maximum(overflow, 0).astype(jnp.int32)
 
 
 def dense_candidates(positions: jnp.ndarray, active: jnp.ndarray, radius: float):
