@@ -88,3 +88,14 @@ def test_compaction_matches_a_loop_reference_when_lists_overflow():
     assert compact.dtype == cand.dtype
     np.testing.assert_array_equal(np.asarray(compact), expected)
     assert int(overflow) == most - k
+
+
+def test_search_sorted_matches_numpy():
+    from diwbench.sim.neighbors import search_sorted
+
+    rng = np.random.default_rng(0)
+    keys = np.sort(rng.integers(0, 50, 200)).astype(np.int32)
+    queries = rng.integers(-5, 60, (31, 18)).astype(np.int32)
+    got = jax.jit(jax.vmap(search_sorted, in_axes=(None, 0)))(keys, queries)
+    assert got.dtype == jnp.int32
+    np.testing.assert_array_equal(np.asarray(got), np.searchsorted(keys, queries, side="left"))

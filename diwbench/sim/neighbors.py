@@ -19,6 +19,7 @@ particles x 1024 envs), so half-width indices halve the memory they move.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from diwbench.sim.config import SimConfig
@@ -46,6 +47,20 @@ def cell_keys(positions: jnp.ndarray, active: jnp.ndarray, config: SimConfig):
     return c, key
 
 
+def search_sorted(sorted_key: jnp.ndarray, queries: jnp.ndarray) -> jnp.ndarray:
+    """Left insertion points (int32, shape of `queries`) of `queries` in `sorted_key` (P,).
+
+    On a GPU the binary search is unrolled ("scan_unrolled"): its ~log2(P) steps then run
+    in one fused kernel. The default "scan" form is a loop of them, which on an H100 at
+    1024 particles x 1024 envs took 2.6 ms of an 11.3 ms substep (the loop's kernels plus
+    copies of its carried (E, P, 9) arrays every step; `bench sim --profile`). On the CPU
+    the loop is the faster (2-core CPU: 12 vs 37 ms for the grid at 16 envs)."""
+    def search(method):
+        return lambda k, q: jnp.searchsorted(k, q, side="left", method=method).astype(jnp.int32)
+
+    return jax.lax.platform_dependent(sorted_key, queries, cpu=search("scan"), default=search("scan_unrolled"))
+
+
 def grid_candidates(positions: jnp.ndarray, active: jnp.ndarray, config: SimConfig):
     """Candidate neighbour indices of every particle.
 
@@ -64,8 +79,8 @@ def grid_candidates(positions: jnp.ndarray, active: jnp.ndarray, config: SimConf
     # First key of each row (x - 1, y + dy, z + dz) and one past its last (x + 1, ...).
     lo = (cells[:, None, 0] - 1) + nx * ((cells[:, None, 1] + _ROW_OFFSETS[None, :, 0])
                                          + ny * (cells[:, None, 2] + _ROW_OFFSETS[None, :, 1]))
-    start = jnp.searchsorted(sorted_key, lo, side="left").astype(jnp.int32)
-    end = jnp.searchsorted(sorted_key, lo + 3, side="left").astype(jnp.int32)
+    bounds = search_sorted(sorted_key, jnp.concatenate([lo, lo + 3], axis=1))  # (P, 18)
+    start, end = bounds[:, :9], bounds[:, 9:]
     slot = start[..., None] + jnp.arange(lim, dtype=jnp.int32)  # (P, 9, L)
     ok = (slot < end[..., None]) & active[:, None, None]
     cand = jnp.where(ok, order[jnp.minimum(slot, p - 1)], jnp.asarray(p, itype))
