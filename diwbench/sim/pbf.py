@@ -36,13 +36,22 @@ def rest_density(config: SimConfig) -> float:
 
 
 def _pair_geometry(x, candidates, config: SimConfig):
-    """Offsets to candidates in units of H, their q^2, and the valid-pair mask. x: (P, 3)."""
-    h = config.kernel_radius_mm
+    """Offsets to candidates in units of H as three (P, M) arrays (x, y, z), their q^2, and
+    the valid-pair mask. x: (P, 3) mm.
+
+    Struct of arrays: each component is gathered on its own, so the (P, M) arrays keep M as
+    their fastest axis. The (P, M, 3) form had XLA transpose and reduce over an axis of 3 in
+    kernels of their own (on an H100 at 1024 x 1024, 1.1 of the 3.1 ms of PBF per substep).
+    """
+    inv_h = 1.0 / config.kernel_radius_mm
     p = x.shape[0]
-    padded = jnp.concatenate([x, jnp.full((1, 3), -1e6, x.dtype)])
-    d = (x[:, None, :] - padded[candidates]) / h  # (P, M, 3)
-    q2 = jnp.sum(d * d, axis=-1)
-    valid = (q2 < 1.0) & (candidates != jnp.arange(p)[:, None])
+    far = jnp.full((1,), -1e6, x.dtype)
+    d = []
+    for axis in range(3):
+        xa = x[:, axis]
+        d.append((xa[:, None] - jnp.concatenate([xa, far])[candidates]) * inv_h)  # (P, M)
+    q2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+    valid = (q2 < 1.0) & (candidates != jnp.arange(p, dtype=candidates.dtype)[:, None])
     return d, q2, valid
 
 
@@ -59,19 +68,21 @@ def project_density(x, active, candidates, tip, heightfield, config: SimConfig):
     h = config.kernel_radius_mm
     rho0 = rest_density(config)
     eps = config.relaxation
+
     def iteration(x, _):
         d, q2, valid = _pair_geometry(x, candidates, config)
         q = jnp.sqrt(q2 + 1e-12)
         rho = (poly6(0.0) + jnp.sum(jnp.where(valid, poly6(q2), 0.0), axis=1)) / rho0
         c = jnp.maximum(rho - 1.0, -config.cohesion)
-        # grad_j C_i in units of 1/H: -(1/rho0) * spiky'(q) * d/|d|
+        # grad_j C_i in units of 1/H: -(1/rho0) * spiky'(q) * d/|d|, per component (P, M)
         gmag = jnp.where(valid, _SPIKY_GRAD * (1.0 - q) ** 2 / rho0, 0.0)
-        grad = -gmag[..., None] * d / q[..., None]  # (P, M, 3), d C_i / d x_i contribution
-        sum_sq = jnp.sum(jnp.sum(grad, axis=1) ** 2, axis=-1) + jnp.sum(gmag * gmag, axis=1)
+        scale = -gmag / q
+        grad = [scale * da for da in d]  # d C_i / d x_i contributions
+        sum_sq = sum(jnp.sum(g, axis=1) ** 2 for g in grad) + jnp.sum(gmag * gmag, axis=1)
         lam = jnp.where(active, -c / (sum_sq + eps), 0.0)
-        lam_pad = jnp.concatenate([lam, jnp.zeros((1,), lam.dtype)])
-        lam_j = lam_pad[candidates]
-        dx = jnp.sum((lam[:, None] + lam_j)[..., None] * grad, axis=1) * h  # mm
+        lam_j = jnp.concatenate([lam, jnp.zeros((1,), lam.dtype)])[candidates]
+        pair = lam[:, None] + lam_j
+        dx = jnp.stack([jnp.sum(pair * g, axis=1) for g in grad], axis=1) * h  # (P, 3) mm
         x = jnp.where(active[:, None], x + dx, x)
         x_new, _ = collision.project_surface(x, heightfield, config)
         x_new = collision.project_nozzle(x_new, tip, config)
