@@ -62,16 +62,22 @@ def test_missing_trace_is_a_clear_error(tmp_path):
         kp.kernel_profile(None, lambda: None, str(tmp_path), calls=0)
 
 
-def test_bench_sim_writes_its_kernel_profile(tmp_path):
+def test_bench_sim_writes_its_kernel_profile(tmp_path, monkeypatch):
     """`python -m diwbench.bench sim --profile DIR` keeps the by-source table in its JSON."""
     from diwbench.bench.__main__ import main
     import json
+    import os
+
+    monkeypatch.setenv("XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))  # restored after the test
 
     out = tmp_path / "sim.json"
     rc = main(["sim", "--particles", "64", "--envs", "1", "--repeats", "1", "--bed-cells", "192",
                "--profile", str(tmp_path / "prof"), "--profile-top", "5", "--json", str(out)])
     assert rc == 0
-    cell = json.loads(out.read_text())["cells"][0]
+    result = json.loads(out.read_text())
+    assert result["xla_gpu_command_buffers"].startswith("off")
+    assert "--xla_gpu_enable_command_buffer=" in os.environ["XLA_FLAGS"]
+    cell = result["cells"][0]
     prof = cell["profile"]
     assert 0 < len(prof["by_source"]) <= 5 and prof["kernel_ms_per_call"] > 0
     assert any(r["source"].startswith("diwbench/sim/") for r in prof["by_source"])

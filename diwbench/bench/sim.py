@@ -29,7 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also time each stage of one substep (at the first pool size and batch size)")
     parser.add_argument("--profile", metavar="DIR",
                         help="also trace one move of the first cell with jax.profiler into DIR and report its "
-                             "kernels by source line (diwbench.bench.kernel_profile)")
+                             "kernels by source line (diwbench.bench.kernel_profile); switches XLA's GPU command "
+                             "buffers off for the whole run, so every kernel is seen (time without --profile "
+                             "for the headline figure)")
     parser.add_argument("--profile-top", type=int, default=30, help="rows of the kernel profile (default 30)")
 
 
@@ -48,6 +50,8 @@ def initial_bead(config, n: int, start_xy) -> np.ndarray:
 
 
 def run(args: argparse.Namespace) -> dict:
+    if args.profile:
+        _command_buffers_off()
     import jax
     import jax.numpy as jnp
 
@@ -111,6 +115,19 @@ def run(args: argparse.Namespace) -> dict:
             if args.json:  # keep what is measured if a later, larger cell runs out of time
                 write_json(args.json, _result(info, args, cells, partial=True))
     return _result(info, args, cells, partial=False)
+
+
+def _command_buffers_off() -> None:
+    """XLA on GPUs replays groups of kernels as CUDA graphs ("command buffers"), which a trace
+    shows as one event each, with no source line. Off before JAX starts its back end."""
+    import os
+    import sys
+
+    flag = "--xla_gpu_enable_command_buffer="
+    if flag not in os.environ.get("XLA_FLAGS", ""):
+        if "jax" in sys.modules and "jax._src.xla_bridge" in sys.modules:
+            print("warning: JAX is already imported; command buffers may stay on for the profile", file=sys.stderr)
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
 
 
 def profile_move(step, states, targets, log_dir: str, top: int) -> dict:
@@ -182,4 +199,5 @@ def _result(info, args, cells, partial: bool) -> dict:
     return {
         "benchmark": "sim", **info, "bed_cells": args.bed_cells, "substeps_per_move": SimConfig().substeps,
         "pipeline": args.pipeline, "partial": partial, "cells": cells,
+        **({"xla_gpu_command_buffers": "off (--profile)"} if args.profile else {}),
     }
