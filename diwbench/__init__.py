@@ -4,9 +4,9 @@ Units throughout: millimetres (mm), seconds (s), grams (g); volumes in mm^3, pre
 (1 Pa = 1 g/(mm s^2)), viscosities in Pa s (1 Pa s = 1 g/(mm s)).
 """
 
-from diwbench._quiet import quiet_optional_imports as _quiet
+from diwbench._quiet import quiet_optional_imports as _quiet_optional_imports
 
-_quiet()
+_quiet_optional_imports()
 
 __version__ = "0.1.0"
 
