@@ -9,6 +9,7 @@ reports the per-slice improvement of the average offset, baseline minus controll
 from __future__ import annotations
 
 import math
+import textwrap
 from typing import Any, Sequence
 
 import numpy as np
@@ -82,8 +83,6 @@ def plot_improvement(improvement_mm: Sequence[float], path: str, title: str = ""
 
     d = np.asarray(improvement_mm, dtype=np.float64).reshape(-1)
     order = np.argsort(-d)
-    import textwrap
-
     width = max(6.0, 0.12 * d.size + 2.0)
     fig, ax = plt.subplots(figsize=(width, 3.6), dpi=120)
     colors = np.where(d[order] > 0, "#2b8cbe", "#e34a33")

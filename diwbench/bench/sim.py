@@ -125,8 +125,10 @@ def _command_buffers_off() -> None:
 
     flag = "--xla_gpu_enable_command_buffer="
     if flag not in os.environ.get("XLA_FLAGS", ""):
-        if "jax" in sys.modules and "jax._src.xla_bridge" in sys.modules:
-            print("warning: JAX is already imported; command buffers may stay on for the profile", file=sys.stderr)
+        bridge = sys.modules.get("jax._src.xla_bridge")  # XLA_FLAGS is read when a back end starts
+        if bridge is not None and bridge.backends_are_initialized():
+            print("warning: a JAX back end is already running; command buffers may stay on for the profile",
+                  file=sys.stderr)
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
 
 
