@@ -28,6 +28,12 @@ constant entropy cost. Without changing Brax:
   moments and the environments' episodes restart at each segment, and each segment compiles
   anew (one compile per segment).
 
+Residual policy (`--action-center`, default path_planner). The policy's action is added to
+the calibrated path planner's (`ResidualActionWrapper`; the sum clipped to [-1, 1]) and its
+action head starts near 0 (`--policy-init-scale`, orthogonal gain 0.01 as in Stable-Baselines3),
+so training starts from the baseline it is scored against instead of from a random constant
+controller, and explores around it. `--action-center zero` gives absolute actions.
+
 A run directory (--out) holds config.json (hyper-parameters, plan, devices, versions),
 progress.csv and TensorBoard event files (tensorboard/), Brax's Orbax checkpoints
 (checkpoints/leg_<first step>/<steps into the leg>/, one per epoch), training_curve.png and
@@ -90,6 +96,8 @@ class PPOConfig:
     hidden_sizes: tuple[int, ...] = (512,)
     action_distribution: str = "normal"  # or "tanh_normal" (see network_factory)
     init_action_std: float = 0.3  # the "normal" policy's std at the start (actions in [-1, 1])
+    policy_init_scale: float | None = 0.01  # orthogonal init gain of the action head; None: Brax's
+    action_center: str = "path_planner"  # residual around the calibrated path planner, or "zero"
     env_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def validate(self, device_count: int = 1) -> "PPOConfig":
@@ -115,6 +123,12 @@ class PPOConfig:
             raise ValueError("hidden_sizes must name at least one dense layer")
         if self.action_distribution not in ("normal", "tanh_normal"):
             raise ValueError(f"action_distribution must be 'normal' or 'tanh_normal', got {self.action_distribution!r}")
+        if self.action_center not in ACTION_CENTERS:
+            raise ValueError(f"action_center must be one of {list(ACTION_CENTERS)}, got {self.action_center!r}")
+        if self.policy_init_scale is not None and not (
+                isinstance(self.policy_init_scale, (int, float)) and 0.0 < self.policy_init_scale <= 10.0):
+            raise ValueError(f"policy_init_scale must be in (0, 10] (gain of the action head's orthogonal init) or "
+                             f"None (Brax's lecun_uniform), got {self.policy_init_scale!r}")
         if not 0.01 <= self.init_action_std <= 10.0:
             raise ValueError(f"init_action_std must be in [0.01, 10] (std of the actions in [-1, 1]), "
                              f"got {self.init_action_std}")
@@ -141,7 +155,16 @@ class PPOConfig:
     def from_json(cls, d: dict[str, Any]) -> "PPOConfig":
         names = {f.name for f in dataclasses.fields(cls)}
         kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items() if k in names}
+        kw.update({k: v for k, v in _LEGACY.items() if k not in d})
         return cls(**kw)
+
+
+ACTION_CENTERS = ("path_planner", "zero")
+"""What the policy's action is added to (`ResidualActionWrapper`): the calibrated path
+planner's action (a residual policy: an action of 0 prints as the baseline does) or 0."""
+
+_LEGACY = {"policy_init_scale": None, "action_center": "zero"}
+"""The values of fields that runs written before them were trained with (read by from_json)."""
 
 
 def network_factory(cfg: PPOConfig) -> Callable:
@@ -158,6 +181,12 @@ def network_factory(cfg: PPOConfig) -> Callable:
         last layer (softplus + 0.001): state-dependent and about 0.69 at the start, whatever
         `init_action_std` says. Our first proof runs used it; their sampled actions were
         dominated by this noise (docs/results.md).
+
+    Action head (`cfg.policy_init_scale`, default 0.01): its kernel starts orthogonal with
+    this gain, as in Stable-Baselines3's PPO (the paper's), so the initial policy's mean is
+    close to 0 whatever it sees: with `action_center="path_planner"` the untrained policy prints
+    as the baseline does, plus its exploration noise. None keeps Brax's lecun_uniform (our runs
+    before 2026-12-12, whose initial means were of order 0.5).
     """
     from brax.training.agents.ppo import networks_vision
 
@@ -178,7 +207,15 @@ def network_factory(cfg: PPOConfig) -> Callable:
         distribution_type=cfg.action_distribution,
         **({"noise_std_type": "log", "init_noise_std": float(cfg.init_action_std), "state_dependent_std": False}
            if cfg.action_distribution == "normal" else {}),
+        **({"mean_kernel_init_fn": _orthogonal(), "mean_kernel_init_kwargs": {"scale": float(cfg.policy_init_scale)}}
+           if cfg.policy_init_scale is not None else {}),
     )
+
+
+def _orthogonal():
+    from brax.training import networks
+
+    return networks.KERNEL_INITIALIZER["orthogonal"]
 
 
 def _relu():
@@ -317,21 +354,28 @@ class Policy:
     """A trained policy: `policy(obs) -> action` (2,) in [-1, 1] for one unbatched observation
     dict {"pixels/view": (84, 84, 3)}, jit-compiled; `batched(obs, key) -> actions` (n, 2).
     Actions are clipped to [-1, 1] as the environment clips them (a Gaussian policy's mean or
-    samples may lie outside; a tanh-normal's never do)."""
+    samples may lie outside; a tanh-normal's never do). A residual policy's network output is
+    added to `action_center` (2,) first, as `ResidualActionWrapper` did in training."""
 
-    def __init__(self, infer: Callable, step_dir: str, step: int, observation_size: Any, deterministic: bool):
+    def __init__(self, infer: Callable, step_dir: str, step: int, observation_size: Any, deterministic: bool,
+                 action_center: Sequence[float] | None = None):
         import jax
         import jax.numpy as jnp
 
         self.step_dir, self.step, self.observation_size, self.deterministic = step_dir, step, observation_size, deterministic
+        self.action_center = None if action_center is None else np.asarray(action_center, np.float32)
+        center = 0.0 if action_center is None else jnp.asarray(self.action_center)
         key0 = jax.random.PRNGKey(0)
+
+        def act(obs, key):
+            return jnp.clip(infer(obs, key)[0] + center, -1.0, 1.0)
 
         def single(obs):
             batched = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32)[None], obs)
-            return jnp.clip(infer(batched, key0)[0][0], -1.0, 1.0)
+            return act(batched, key0)[0]
 
         self._single = jax.jit(single)
-        self.batched = jax.jit(lambda obs, key: jnp.clip(infer(obs, key)[0], -1.0, 1.0))
+        self.batched = jax.jit(act)
 
     def __call__(self, obs):
         return self._single(obs)
@@ -349,7 +393,8 @@ def load_policy(checkpoint: str, deterministic: bool = True) -> Policy:
     infer = brax_compat.load_policy(step_dir, deterministic=deterministic, observation_size=obs_size)
     if obs_size is None:
         obs_size = brax_compat.saved_observation_size(brax_compat.load_config(step_dir).to_dict())
-    return Policy(infer, step_dir, step, obs_size, deterministic)
+    center = (run or {}).get("action_center_value")  # absent: a run from before residual policies
+    return Policy(infer, step_dir, step, obs_size, deterministic, action_center=center)
 
 
 # --------------------------------------------------------------------------------------------
@@ -569,6 +614,16 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
     if env is None:
         env = make_env(cfg.task, split="train", **cfg.env_overrides)
     build_s = time.perf_counter() - t_build
+    center = None
+    if resume and os.path.isfile(cfg_path):  # the centre the run started with, whatever the calibration says now
+        with open(cfg_path) as f:
+            center = json.load(f).get("action_center_value")
+    if center is None:
+        center = action_center_for(cfg, env)
+    if any(c != 0.0 for c in center):
+        from diwbench.envs.wrappers import ResidualActionWrapper
+
+        env = ResidualActionWrapper(env, center)
     if wrap_env_fn is None:
         wrap_env_fn = default_wrap_env_fn()
     episode_length = int(env.episode_limit)
@@ -580,6 +635,7 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
     config_record = {
         "task": cfg.task, "hyperparameters": cfg.to_json(), "devices": devices, "versions": _versions(),
         "observation_size": obs_size, "action_size": int(env.action_size), "episode_length": episode_length,
+        "action_center_value": list(center),
         "steps_per_training_step": cfg.steps_per_training_step, "total_steps": total, "segments": segments,
         "annealing": ("learning rate: linear to 0 per minibatch update (optax schedule given to Brax's Adam); "
                       "entropy cost: constant per segment at the linear schedule's midpoint value"),
@@ -661,6 +717,23 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
     }
     _write_json(os.path.join(out, "summary.json"), summary)
     return summary, params
+
+
+def action_center_for(cfg: PPOConfig, env) -> list[float]:
+    """The action (env units, [-1, 1] each) that the policy's actions are added to: for
+    "path_planner" the calibrated path planner's (speed from `baselines.calibration`, offset 0),
+    for "zero" zeros. ValueError naming the option when the task has no calibration."""
+    if cfg.action_center == "zero":
+        return [0.0] * int(env.action_size)
+    from baselines import calibration
+    from baselines.path_planner import action_for
+
+    try:
+        speed = calibration.speed_for(env)
+    except (ValueError, AttributeError) as err:  # AttributeError: not a diwbench print env
+        raise ValueError(f"action_center 'path_planner' needs the path planner's calibrated speed of the task "
+                         f"({err}); or train with --action-center zero") from None
+    return [float(a) for a in np.asarray(action_for(speed, 0.0))]
 
 
 def _write_json(path: str, obj: Any) -> None:
@@ -826,6 +899,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Gaussian clipped by the env, state-independent std (default), or Brax's tanh-normal")
     t.add_argument("--init-action-std", type=float, default=d.init_action_std,
                    help="initial std of the 'normal' policy's actions in [-1, 1] (default 0.3)")
+    t.add_argument("--policy-init-scale", type=float, default=d.policy_init_scale,
+                   help="gain of the action head's orthogonal init (default 0.01, near-zero initial actions); "
+                        "<= 0: Brax's lecun_uniform")
+    t.add_argument("--action-center", default=d.action_center, choices=list(ACTION_CENTERS),
+                   help="actions are corrections to the calibrated path planner's (default) or absolute")
     t.add_argument("--env", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
                    help="an override for diwbench.make (JSON value), repeatable")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -887,6 +965,8 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             num_eval_envs=args.num_eval_envs, conv_channels=args.conv_channels, conv_kernels=args.conv_kernels,
             conv_strides=args.conv_strides, hidden_sizes=args.hidden, init_action_std=args.init_action_std,
             action_distribution=args.action_distribution, env_overrides=dict(args.env),
+            policy_init_scale=args.policy_init_scale if args.policy_init_scale and args.policy_init_scale > 0 else None,
+            action_center=args.action_center,
         )
         result = train(cfg, out, resume=args.resume, progress=not args.no_progress)
     from baselines.evaluation_stats import json_safe

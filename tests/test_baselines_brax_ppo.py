@@ -115,6 +115,50 @@ def test_bad_action_noise_is_named(field, value):
         PPOConfig(task="x", **{field: value}).validate()
 
 
+def test_initial_policy_acts_near_zero():
+    """The action head starts orthogonal with gain 0.01 (SB3's): the untrained policy's mean is
+    near 0 for any view, so a residual policy starts as the path planner."""
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    obs = {"pixels/view": jax.random.uniform(jax.random.PRNGKey(3), (8, 84, 84, 3))}
+    net = brax_ppo.network_factory(PPOConfig(task="x"))({"pixels/view": (84, 84, 3)}, 2)
+    params = (None, net.policy_network.init(jax.random.PRNGKey(0)), None)
+    mean, _ = ppo_networks.make_inference_fn(net)(params, deterministic=True)(obs, jax.random.PRNGKey(0))
+    assert mean.shape == (8, 2) and float(jnp.max(jnp.abs(mean))) < 0.05, mean
+
+
+def test_runs_from_before_residual_policies_keep_absolute_actions():
+    old = PPOConfig.from_json({"task": "Outline-Noisy-v0", "num_envs": 1024})
+    assert old.action_center == "zero" and old.policy_init_scale is None
+    new = PPOConfig.from_json(PPOConfig(task="x").to_json())
+    assert new.action_center == "path_planner" and new.policy_init_scale == 0.01
+
+
+def test_residual_action_wrapper_adds_the_center_and_clips():
+    from diwbench.envs.wrappers import ResidualActionWrapper
+
+    env = ResidualActionWrapper(FakePixelEnv(), [0.5, -0.25])
+    st = env.reset_to(jax.random.PRNGKey(0), 1)
+    target = st.info["target"]
+    for a in ([0.0, 0.0], [0.8, -0.9], [-0.2, 0.1]):
+        got = env.step(st, jnp.asarray(a))
+        sent = np.clip(np.asarray(a) + [0.5, -0.25], -1.0, 1.0)
+        np.testing.assert_allclose(float(got.reward), -np.mean(np.abs(sent - np.asarray(target))), rtol=1e-6)
+    for bad in ([0.5], [2.0, 0.0], [float("nan"), 0.0]):
+        with pytest.raises(ValueError, match="center must be 2 finite values"):
+            ResidualActionWrapper(FakePixelEnv(), bad)
+
+
+def test_path_planner_center_needs_a_calibration():
+    with pytest.raises(ValueError, match="--action-center zero"):
+        brax_ppo.action_center_for(PPOConfig(task="fake"), FakePixelEnv())
+    assert brax_ppo.action_center_for(PPOConfig(task="fake", action_center="zero"), FakePixelEnv()) == [0.0, 0.0]
+    with pytest.raises(ValueError, match="action_center must be one of"):
+        PPOConfig(task="x", action_center="baseline").validate()
+    with pytest.raises(ValueError, match="policy_init_scale"):
+        PPOConfig(task="x", policy_init_scale=-1.0).validate()
+
+
 def test_segments_anneal_entropy_linearly():
     c = PPOConfig(task="x", num_timesteps=1000, batch_size=4, unroll_length=5, num_minibatches=5,
                   num_envs=4, anneal_segments=4)  # 100 steps per training step, 10 training steps
@@ -173,7 +217,9 @@ TINY = dict(
     task="Outline-Tiny-v0", num_timesteps=128, num_envs=4, unroll_length=8, batch_size=8, num_minibatches=2,
     num_updates_per_batch=1, anneal_segments=1, conv_channels=(4,), conv_kernels=(8,), conv_strides=(8,),
     hidden_sizes=(16,), env_overrides={"pool_size": 64, "substeps": 4, "travel_substeps": 2, "episode_limit": 12},
+    action_center="path_planner",
 )
+TINY_SPEED = 0.8  # the tiny task has no calibration: the fixture gives its path planner 0.8 mm/s
 
 
 @pytest.fixture(scope="module")
@@ -181,13 +227,17 @@ def tiny_run(tmp_path_factory):
     """A tiny run, given a relative run directory (Orbax writes only to absolute paths, so
     the trainer must make it absolute; the summary's paths show that it did)."""
     base = str(tmp_path_factory.mktemp("ppo_tiny"))
+    from baselines import calibration
+
     cfg = PPOConfig(**TINY)
-    cwd = os.getcwd()
+    cwd, speed_for = os.getcwd(), calibration.speed_for
     os.chdir(base)
+    calibration.speed_for = lambda env, path=None: TINY_SPEED
     try:
         summary, params = brax_ppo.train_with_params(cfg, "run", progress=False)
     finally:
         os.chdir(cwd)
+        calibration.speed_for = speed_for
     return os.path.join(base, "run"), cfg, summary, params
 
 
@@ -203,6 +253,9 @@ def test_tiny_training_run_dir(tiny_run):
     assert config["devices"]["local_device_count"] == jax.local_device_count()
     assert "jax" in config["versions"] and "brax" in config["versions"]
     assert config["observation_size"] == {"pixels/view": [84, 84, 3]}
+    from baselines.path_planner import action_for
+
+    np.testing.assert_allclose(config["action_center_value"], np.asarray(action_for(TINY_SPEED)), rtol=1e-6)
     with open(os.path.join(out, "progress.csv")) as f:
         rows = list(csv.DictReader(f))
     assert rows and int(rows[-1]["step"]) == 128 and "entropy_cost" in rows[0]
@@ -218,8 +271,12 @@ def test_tiny_checkpoint_loads_to_the_trained_actions(tiny_run):
     obs = {"pixels/view": jax.random.uniform(jax.random.PRNGKey(5), (2, 84, 84, 3))}
     net = brax_ppo.network_factory(cfg)({"pixels/view": (84, 84, 3)}, 2)
     expected, _ = ppo_networks.make_inference_fn(net)(params, deterministic=True)(obs, jax.random.PRNGKey(0))
-    expected = jnp.clip(expected, -1.0, 1.0)
+    from baselines.path_planner import action_for
+
+    center = np.asarray(action_for(TINY_SPEED))  # a residual policy: the network's output is a correction
+    expected = jnp.clip(expected + center, -1.0, 1.0)
     policy = brax_ppo.load_policy(out)
+    np.testing.assert_allclose(policy.action_center, center)
     assert policy.step == 128
     for i in range(2):
         a = policy(jax.tree_util.tree_map(lambda x: np.asarray(x[i]), obs))
@@ -286,7 +343,7 @@ def _two_device_script(out: str) -> str:
         from baselines.brax_ppo import PPOConfig
         small = dict(task="fake", num_envs=4, unroll_length=4, batch_size=4, num_minibatches=2,
                      num_updates_per_batch=1, conv_channels=(4,), conv_kernels=(4,), conv_strides=(4,),
-                     hidden_sizes=(8,))
+                     hidden_sizes=(8,), action_center="zero")
         try:
             PPOConfig(**{{**small, "num_envs": 3, "batch_size": 3}}).validate(jax.local_device_count())
             raise SystemExit("no error for 3 envs on 2 devices")

@@ -10,6 +10,9 @@ which is nearly every step of a large batch (1024 envs with episodes of ~300 ste
 a step); only a burst of more, such as the truncation of many episodes at once, pays for a
 reset of the whole batch. The three branches give the same result (each env's reset key is
 its own). Pass `wrap_for_training` to `brax.training.agents.ppo.train` as `wrap_env_fn`.
+
+`ResidualActionWrapper` makes the action a correction to a fixed one (a residual policy):
+the env receives clip(center + action, -1, 1).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from typing import Callable, Optional
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from brax.envs.base import Env, State, Wrapper
 from brax.envs.wrappers.training import DomainRandomizationVmapWrapper, EpisodeWrapper, VmapWrapper
 
@@ -86,6 +90,24 @@ class FreshAutoResetWrapper(Wrapper):
         ps, obs = jax.lax.switch(branch, [keep, reset_group, reset_all], (state, reset_keys))
         state.info[RESET_KEY] = next_keys
         return state.replace(pipeline_state=ps, obs=obs)
+
+
+class ResidualActionWrapper(Wrapper):
+    """The wrapped env steps with clip(center + action, -1, 1): a policy acting through it
+    gives corrections to the fixed action `center` (action_size,), in the env's normalised
+    units, and an action of 0 reproduces the controller that always commands `center`
+    (for a print env: the path planner at its calibrated speed; baselines.path_planner)."""
+
+    def __init__(self, env: Env, center):
+        super().__init__(env)
+        c = np.asarray(center, np.float32)
+        if c.shape != (env.action_size,) or not np.all(np.isfinite(c)) or np.any(np.abs(c) > 1.0):
+            raise ValueError(f"center must be {env.action_size} finite values in [-1, 1] (the env's action "
+                             f"box), got {np.asarray(center).tolist()}")
+        self.center = c
+
+    def step(self, state: State, action: jax.Array) -> State:
+        return self.env.step(state, jnp.clip(action + self.center, -1.0, 1.0))
 
 
 def wrap_for_training(
