@@ -32,7 +32,8 @@ Residual policy (`--action-center`, default path_planner). The policy's action i
 the calibrated path planner's (`ResidualActionWrapper`; the sum clipped to [-1, 1]) and its
 action head starts near 0 (`--policy-init-scale`, orthogonal gain 0.01 as in Stable-Baselines3),
 so training starts from the baseline it is scored against instead of from a random constant
-controller, and explores around it. `--action-center zero` gives absolute actions.
+controller, and explores around it; the Gaussian's mean is soft-saturated into (-1, 1)
+(`--action-mean-clip`). `--action-center zero` gives absolute actions.
 
 A run directory (--out) holds config.json (hyper-parameters, plan, devices, versions),
 progress.csv and TensorBoard event files (tensorboard/), Brax's Orbax checkpoints
@@ -98,6 +99,7 @@ class PPOConfig:
     init_action_std: float = 0.3  # the "normal" policy's std at the start (actions in [-1, 1])
     policy_init_scale: float | None = 0.01  # orthogonal init gain of the action head; None: Brax's
     action_center: str = "path_planner"  # residual around the calibrated path planner, or "zero"
+    action_mean_clip: float | None = 1.0  # "normal": mean soft-saturated into (-c, c); None: unbounded
     env_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def validate(self, device_count: int = 1) -> "PPOConfig":
@@ -129,6 +131,10 @@ class PPOConfig:
                 isinstance(self.policy_init_scale, (int, float)) and 0.0 < self.policy_init_scale <= 10.0):
             raise ValueError(f"policy_init_scale must be in (0, 10] (gain of the action head's orthogonal init) or "
                              f"None (Brax's lecun_uniform), got {self.policy_init_scale!r}")
+        if self.action_mean_clip is not None and not (
+                isinstance(self.action_mean_clip, (int, float)) and 0.0 < self.action_mean_clip <= 10.0):
+            raise ValueError(f"action_mean_clip must be in (0, 10] (bound of the Gaussian's mean) or None, "
+                             f"got {self.action_mean_clip!r}")
         if not 0.01 <= self.init_action_std <= 10.0:
             raise ValueError(f"init_action_std must be in [0.01, 10] (std of the actions in [-1, 1]), "
                              f"got {self.init_action_std}")
@@ -163,7 +169,7 @@ ACTION_CENTERS = ("path_planner", "zero")
 """What the policy's action is added to (`ResidualActionWrapper`): the calibrated path
 planner's action (a residual policy: an action of 0 prints as the baseline does) or 0."""
 
-_LEGACY = {"policy_init_scale": None, "action_center": "zero"}
+_LEGACY = {"policy_init_scale": None, "action_center": "zero", "action_mean_clip": None}
 """The values of fields that runs written before them were trained with (read by from_json)."""
 
 
@@ -181,6 +187,12 @@ def network_factory(cfg: PPOConfig) -> Callable:
         last layer (softplus + 0.001): state-dependent and about 0.69 at the start, whatever
         `init_action_std` says. Our first proof runs used it; their sampled actions were
         dominated by this noise (docs/results.md).
+
+    Mean bound (`cfg.action_mean_clip`, default 1, "normal" only): the mean is
+    c * m / (1 + |m|) of the head's output m (Brax's `mean_clip_scale`), so it stays inside
+    (-c, c). Without it, the session-6 outline run's mean left the action box by 13 to 24 std
+    in its first two training steps (docs/results.md), where every sample clips to the same
+    action and no gradient brings it back.
 
     Action head (`cfg.policy_init_scale`, default 0.01): its kernel starts orthogonal with
     this gain, as in Stable-Baselines3's PPO (the paper's), so the initial policy's mean is
@@ -205,7 +217,8 @@ def network_factory(cfg: PPOConfig) -> Callable:
         cnn_kernel_init_fn="lecun_normal",
         normalise_channels=False,
         distribution_type=cfg.action_distribution,
-        **({"noise_std_type": "log", "init_noise_std": float(cfg.init_action_std), "state_dependent_std": False}
+        **({"noise_std_type": "log", "init_noise_std": float(cfg.init_action_std), "state_dependent_std": False,
+            "mean_clip_scale": None if cfg.action_mean_clip is None else float(cfg.action_mean_clip)}
            if cfg.action_distribution == "normal" else {}),
         **({"mean_kernel_init_fn": _orthogonal(), "mean_kernel_init_kwargs": {"scale": float(cfg.policy_init_scale)}}
            if cfg.policy_init_scale is not None else {}),
@@ -639,11 +652,12 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
         "steps_per_training_step": cfg.steps_per_training_step, "total_steps": total, "segments": segments,
         "annealing": ("learning rate: linear to 0 per minibatch update (optax schedule given to Brax's Adam); "
                       "entropy cost: constant per segment at the linear schedule's midpoint value"),
-        "network": "make_ppo_networks_vision: conv %s kernels %s strides %s VALID, flatten, dense %s, ReLU, %s actions%s"
+        "network": "make_ppo_networks_vision: conv %s kernels %s strides %s VALID, flatten, dense %s, ReLU, %s actions%s%s"
                    % (list(cfg.conv_channels), list(cfg.conv_kernels), list(cfg.conv_strides), list(cfg.hidden_sizes),
                       cfg.action_distribution.replace("_", "-"),
                       f" (initial std {cfg.init_action_std:g}, state-independent, clipped to [-1, 1] by the env)"
-                      if cfg.action_distribution == "normal" else ""),
+                      if cfg.action_distribution == "normal" else "",
+                      f"; actions added to {cfg.action_center.replace('_', ' ')} action" if cfg.action_center != "zero" else ""),
     }
     os.makedirs(out, exist_ok=True)
     if not resume or not os.path.isfile(cfg_path):
@@ -902,6 +916,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--policy-init-scale", type=float, default=d.policy_init_scale,
                    help="gain of the action head's orthogonal init (default 0.01, near-zero initial actions); "
                         "<= 0: Brax's lecun_uniform")
+    t.add_argument("--action-mean-clip", type=float, default=d.action_mean_clip,
+                   help="bound of the Gaussian policy's mean, soft-saturated (default 1); <= 0: unbounded")
     t.add_argument("--action-center", default=d.action_center, choices=list(ACTION_CENTERS),
                    help="actions are corrections to the calibrated path planner's (default) or absolute")
     t.add_argument("--env", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
@@ -967,6 +983,7 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             action_distribution=args.action_distribution, env_overrides=dict(args.env),
             policy_init_scale=args.policy_init_scale if args.policy_init_scale and args.policy_init_scale > 0 else None,
             action_center=args.action_center,
+            action_mean_clip=args.action_mean_clip if args.action_mean_clip and args.action_mean_clip > 0 else None,
         )
         result = train(cfg, out, resume=args.resume, progress=not args.no_progress)
     from baselines.evaluation_stats import json_safe

@@ -127,9 +127,24 @@ def test_initial_policy_acts_near_zero():
     assert mean.shape == (8, 2) and float(jnp.max(jnp.abs(mean))) < 0.05, mean
 
 
+def test_gaussian_mean_stays_inside_its_bound():
+    """With action_mean_clip 1 the mean is soft-saturated into (-1, 1) however large the head's
+    output (the session-6 run's mean reached -19 without it)."""
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    obs = {"pixels/view": jax.random.uniform(jax.random.PRNGKey(4), (8, 84, 84, 3))}
+    for clip, bounded in ((1.0, True), (None, False)):
+        net = brax_ppo.network_factory(PPOConfig(task="x", action_mean_clip=clip, policy_init_scale=None))(
+            {"pixels/view": (84, 84, 3)}, 2)
+        pp = net.policy_network.init(jax.random.PRNGKey(0))
+        pp = jax.tree_util.tree_map(lambda w: w * 30.0, pp)  # a head driven far out
+        mean, _ = ppo_networks.make_inference_fn(net)((None, pp, None), deterministic=True)(obs, jax.random.PRNGKey(0))
+        assert bool(jnp.all(jnp.abs(mean) < 1.0)) == bounded, (clip, float(jnp.max(jnp.abs(mean))))
+
+
 def test_runs_from_before_residual_policies_keep_absolute_actions():
     old = PPOConfig.from_json({"task": "Outline-Noisy-v0", "num_envs": 1024})
-    assert old.action_center == "zero" and old.policy_init_scale is None
+    assert old.action_center == "zero" and old.policy_init_scale is None and old.action_mean_clip is None
     new = PPOConfig.from_json(PPOConfig(task="x").to_json())
     assert new.action_center == "path_planner" and new.policy_init_scale == 0.01
 
@@ -157,6 +172,8 @@ def test_path_planner_center_needs_a_calibration():
         PPOConfig(task="x", action_center="baseline").validate()
     with pytest.raises(ValueError, match="policy_init_scale"):
         PPOConfig(task="x", policy_init_scale=-1.0).validate()
+    with pytest.raises(ValueError, match="action_mean_clip"):
+        PPOConfig(task="x", action_mean_clip=0.0).validate()
 
 
 def test_segments_anneal_entropy_linearly():
