@@ -191,14 +191,14 @@ def network_factory(cfg: PPOConfig) -> Callable:
     Mean bound (`cfg.action_mean_clip`, default 1, "normal" only): the mean is
     c * m / (1 + |m|) of the head's output m (Brax's `mean_clip_scale`), so it stays inside
     (-c, c). Without it, the session-6 outline run's mean left the action box by 13 to 24 std
-    in its first two training steps (docs/results.md), where every sample clips to the same
-    action and no gradient brings it back.
+    in its first two training steps (docs/results.md); out there every sample clips to the
+    same action, so the advantages cannot tell the samples apart and pull the mean back.
 
     Action head (`cfg.policy_init_scale`, default 0.01): its kernel starts orthogonal with
     this gain, as in Stable-Baselines3's PPO (the paper's), so the initial policy's mean is
     close to 0 whatever it sees: with `action_center="path_planner"` the untrained policy prints
     as the baseline does, plus its exploration noise. None keeps Brax's lecun_uniform (our runs
-    before 2026-12-12, whose initial means were of order 0.5).
+    before session 6; initial |mean| about 0.12 on real views).
     """
     from brax.training.agents.ppo import networks_vision
 
