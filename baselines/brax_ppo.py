@@ -375,13 +375,15 @@ class Policy:
         import jax
         import jax.numpy as jnp
 
+        from diwbench.envs.wrappers import residual_action
+
         self.step_dir, self.step, self.observation_size, self.deterministic = step_dir, step, observation_size, deterministic
         self.action_center = None if action_center is None else np.asarray(action_center, np.float32)
         center = 0.0 if action_center is None else jnp.asarray(self.action_center)
         key0 = jax.random.PRNGKey(0)
 
         def act(obs, key):
-            return jnp.clip(infer(obs, key)[0] + center, -1.0, 1.0)
+            return residual_action(infer(obs, key)[0], center)
 
         def single(obs):
             batched = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32)[None], obs)
@@ -607,11 +609,13 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
     cfg_path = os.path.join(out, "config.json")
     done = 0
     restore_path = None
+    saved = None  # the record of the run being resumed
     if resume:
         if not os.path.isfile(cfg_path):
             raise ValueError(f"--resume: no config.json in {out}; start the run without --resume")
         with open(cfg_path) as f:
-            cfg = PPOConfig.from_json(json.load(f)["hyperparameters"])
+            saved = json.load(f)
+        cfg = PPOConfig.from_json(saved["hyperparameters"])
         found = list_checkpoints(os.path.join(out, "checkpoints"))
         if found:
             done, restore_path = found[-1]
@@ -627,12 +631,8 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
     if env is None:
         env = make_env(cfg.task, split="train", **cfg.env_overrides)
     build_s = time.perf_counter() - t_build
-    center = None
-    if resume and os.path.isfile(cfg_path):  # the centre the run started with, whatever the calibration says now
-        with open(cfg_path) as f:
-            center = json.load(f).get("action_center_value")
-    if center is None:
-        center = action_center_for(cfg, env)
+    # a resumed run keeps the centre it started with, whatever the calibration says now
+    center = (saved or {}).get("action_center_value") or action_center_for(cfg, env)
     if any(c != 0.0 for c in center):
         from diwbench.envs.wrappers import ResidualActionWrapper
 
@@ -660,11 +660,9 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
                       f"; actions added to {cfg.action_center.replace('_', ' ')} action" if cfg.action_center != "zero" else ""),
     }
     os.makedirs(out, exist_ok=True)
-    if not resume or not os.path.isfile(cfg_path):
+    if saved is None:
         _write_json(cfg_path, config_record)
     else:  # keep the original record; note where and on what the run was continued
-        with open(cfg_path) as f:
-            saved = json.load(f)
         saved.setdefault("resumes", []).append({"from_step": done, "devices": devices, "versions": _versions(),
                                                 "time": time.strftime("%Y-%m-%dT%H:%M:%S")})
         _write_json(cfg_path, saved)
@@ -859,6 +857,11 @@ def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, 
 # command line
 
 
+def _positive_or_none(value: float | None) -> float | None:
+    """A command-line value where <= 0 means "off" (None)."""
+    return value if value is not None and value > 0 else None
+
+
 def _ints(text: str) -> tuple[int, ...]:
     try:
         vals = tuple(int(v) for v in text.split(","))
@@ -976,14 +979,14 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             gae_lambda=args.gae_lambda, clipping_epsilon=args.clipping_epsilon, unroll_length=args.unroll_length,
             batch_size=args.batch_size, num_minibatches=args.num_minibatches,
             num_updates_per_batch=args.num_updates_per_batch,
-            max_grad_norm=args.max_grad_norm if args.max_grad_norm and args.max_grad_norm > 0 else None,
+            max_grad_norm=_positive_or_none(args.max_grad_norm),
             anneal_segments=args.anneal_segments, epochs_per_segment=args.epochs_per_segment,
             num_eval_envs=args.num_eval_envs, conv_channels=args.conv_channels, conv_kernels=args.conv_kernels,
             conv_strides=args.conv_strides, hidden_sizes=args.hidden, init_action_std=args.init_action_std,
             action_distribution=args.action_distribution, env_overrides=dict(args.env),
-            policy_init_scale=args.policy_init_scale if args.policy_init_scale and args.policy_init_scale > 0 else None,
+            policy_init_scale=_positive_or_none(args.policy_init_scale),
             action_center=args.action_center,
-            action_mean_clip=args.action_mean_clip if args.action_mean_clip and args.action_mean_clip > 0 else None,
+            action_mean_clip=_positive_or_none(args.action_mean_clip),
         )
         result = train(cfg, out, resume=args.resume, progress=not args.no_progress)
     from baselines.evaluation_stats import json_safe

@@ -107,7 +107,12 @@ class ResidualActionWrapper(Wrapper):
         self.center = c
 
     def step(self, state: State, action: jax.Array) -> State:
-        return self.env.step(state, jnp.clip(action + self.center, -1.0, 1.0))
+        return self.env.step(state, residual_action(action, self.center))
+
+
+def residual_action(action: jax.Array, center) -> jax.Array:
+    """The env action clip(center + action, -1, 1) of a residual policy's `action` (..., A)."""
+    return jnp.clip(action + center, -1.0, 1.0)
 
 
 def wrap_for_training(
