@@ -164,3 +164,51 @@ def test_pbf_holds_density_of_a_settled_blob():
     err = np.abs(rho[interior] - 1.0).mean()
     assert err < 0.05, f"mean density error of the settled blob's interior: {err:.3f}"
     assert xb[:, 2].max() > 3 * s  # still four layers high, not a collapsed pile
+
+
+def _dense_pbf_iteration(x, cfg):
+    """One Jacobi PBF iteration over all pairs, in float64 NumPy: the reference for the grid
+    and candidate-list version (Macklin & Mueller 2013, the constraint one-sided at -cohesion)."""
+    from diwbench.sim.pbf import rest_density
+
+    h, rho0 = cfg.kernel_radius_mm, rest_density(cfg)
+    d = (x[:, None, :] - x[None, :, :]) / h  # (P, P, 3) in units of H
+    q2 = np.sum(d * d, axis=2)
+    valid = (q2 < 1.0) & ~np.eye(len(x), dtype=bool)
+    poly6 = 315.0 / (64.0 * np.pi) * np.maximum(1.0 - q2, 0.0) ** 3
+    rho = (315.0 / (64.0 * np.pi) + np.sum(np.where(valid, poly6, 0.0), axis=1)) / rho0
+    c = np.maximum(rho - 1.0, -cfg.cohesion)
+    q = np.sqrt(q2 + 1e-12)
+    gmag = np.where(valid, 45.0 / np.pi * (1.0 - q) ** 2 / rho0, 0.0)
+    grad = (-gmag / q)[..., None] * d  # (P, P, 3): grad_i C_i contribution of pair (i, j)
+    lam = -c / (np.sum(np.sum(grad, axis=1) ** 2, axis=1) + np.sum(gmag**2, axis=1) + cfg.relaxation)
+    return x + h * np.sum((lam[:, None] + lam[None, :])[..., None] * grad, axis=1)
+
+
+def test_pbf_projection_matches_a_dense_all_pairs_reference():
+    """One density iteration from the grid's candidate lists moves every particle of a
+    compressed, jittered blob as the all-pairs float64 reference does (each axis on its own, so
+    a swapped or mis-gathered component fails), with the plate and the nozzle out of reach."""
+    from diwbench.sim.config import SimConfig
+    from diwbench.sim.pbf import project_density
+
+    # 24 per row of 3 cells: a blob packed 20% too close overflows the default 16.
+    cfg = SimConfig(pool_size=128, bed_size_mm=2.0, bed_cells=16, pbf_iterations=1, neighbors_per_row=24)
+    s = cfg.spacing_mm
+    g = np.arange(5) * 0.8 * s  # 20% closer than the rest spacing: the constraint pushes apart
+    blob = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3) + [0.7, 0.6, 1.0]
+    blob = blob + np.random.default_rng(3).uniform(-0.2, 0.2, blob.shape) * s
+    x = np.zeros((cfg.pool_size, 3))
+    x[: len(blob)] = blob
+    x[len(blob):] = [1.8, 1.8, 1.8]  # the inactive rest of the pool, parked out of reach
+    active = np.arange(cfg.pool_size) < len(blob)
+    xj = jnp.asarray(x, jnp.float32)
+    cand, overflow = grid_candidates(xj, jnp.asarray(active), cfg)
+    assert int(overflow) == 0, "the grid's rows should hold the whole blob"
+    tip = jnp.asarray([0.2, 1.8, 3.0], jnp.float32)  # nozzle far from the blob
+    heightfield = jnp.zeros((cfg.bed_cells, cfg.bed_cells), jnp.float32)
+    got = np.asarray(project_density(xj, jnp.asarray(active), cand, tip, heightfield, cfg))[: len(blob)]
+    want = _dense_pbf_iteration(blob, cfg)
+    moved = np.abs(want - blob).max()
+    assert moved > 0.05 * s, "the reference should move a compressed blob"
+    np.testing.assert_allclose(got, want, atol=1e-3 * moved, rtol=0)

@@ -39,17 +39,17 @@ def _pair_geometry(x, candidates, config: SimConfig):
     """Offsets to candidates in units of H as three (P, M) arrays (x, y, z), their q^2, and
     the valid-pair mask. x: (P, 3) mm.
 
-    Struct of arrays: each component is gathered on its own, so the (P, M) arrays keep M as
-    their fastest axis. The (P, M, 3) form had XLA transpose and reduce over an axis of 3 in
-    kernels of their own (on an H100 at 1024 x 1024, 1.1 of the 3.1 ms of PBF per substep).
+    One gather of 3-vectors, then struct-of-arrays arithmetic: the (P, M) arrays keep M as
+    their fastest axis. Measured on one H100 at 1024 particles x 1024 envs (session 7,
+    docs/benchmarks.md): the whole simulator ran 8.66 ms per substep this way, against 10.62
+    ms with three per-component gathers and 9.04 ms with (P, M, 3) arithmetic throughout (whose
+    transposes and reductions over the axis of 3 XLA ran as kernels of their own).
     """
     inv_h = 1.0 / config.kernel_radius_mm
     p = x.shape[0]
-    far = jnp.full((1,), -1e6, x.dtype)
-    d = []
-    for axis in range(3):
-        xa = x[:, axis]
-        d.append((xa[:, None] - jnp.concatenate([xa, far])[candidates]) * inv_h)  # (P, M)
+    far = jnp.full((1, 3), -1e6, x.dtype)
+    xj = jnp.concatenate([x, far])[candidates]  # (P, M, 3): one gather of 3-vectors
+    d = [(x[:, axis, None] - xj[..., axis]) * inv_h for axis in range(3)]  # (P, M) each
     q2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
     valid = (q2 < 1.0) & (candidates != jnp.arange(p, dtype=candidates.dtype)[:, None])
     return d, q2, valid
