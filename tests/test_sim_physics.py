@@ -91,7 +91,6 @@ def test_no_nan_or_inf_under_extremes(tip_z, flow, feed):
 
 def _batched_widths(sim, feeds, flows, settle_s):
     """Print one 3 mm line per env (vmap over feed and flow), return each bead's mean width."""
-    from diwbench.sim.printing import run_moves
     from tests.sim_helpers import line_table
 
     tables = [line_table(sim, (1.5, 3.0), (4.5, 3.0), f, q, settle_s) for f, q in zip(feeds, flows)]

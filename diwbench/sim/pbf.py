@@ -40,7 +40,7 @@ def _pair_geometry(x, candidates, config: SimConfig):
     the valid-pair mask. x: (P, 3) mm.
 
     One gather of 3-vectors, then struct-of-arrays arithmetic: the (P, M) arrays keep M as
-    their fastest axis. Measured on one H100 at 1024 particles x 1024 envs (session 7,
+    their fastest axis. Measured on one H100 at 1024 particles x 1024 envs (2026-12-13,
     docs/benchmarks.md): the whole simulator ran 8.66 ms per substep this way, against 10.62
     ms with three per-component gathers and 9.04 ms with (P, M, 3) arithmetic throughout (whose
     transposes and reductions over the axis of 3 XLA ran as kernels of their own).
