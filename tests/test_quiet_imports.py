@@ -9,9 +9,31 @@ import types
 from diwbench import _quiet
 
 
+# Run first in the child: make `warp` and `mujoco_warp` unimportable, as on a machine without
+# the Warp back end, so the tests below mean the same where Warp happens to be installed.
+_HIDE_WARP = """
+import importlib.abc, sys
+class _NoWarp(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name.split('.')[0] in ('warp', 'mujoco_warp'):
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+        return None
+sys.meta_path.insert(0, _NoWarp())
+"""
+
+
+def _run(code: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", _HIDE_WARP + code], capture_output=True, text=True, check=True)
+
+
+def test_mjx_alone_prints_the_warp_notice():
+    """The premise: without diwbench's finder, MJX prints its notice to stdout. If a MuJoCo
+    release stops printing it, this fails, and diwbench._quiet can go."""
+    assert "Failed to import" in _run("import mujoco.mjx").stdout
+
+
 def test_importing_the_simulator_prints_nothing():
-    res = subprocess.run([sys.executable, "-c", "import diwbench, diwbench.sim.simulator"],
-                         capture_output=True, text=True, check=True)
+    res = _run("import diwbench, diwbench.sim.simulator")
     assert res.stdout == ""
     assert "Failed to import" not in res.stderr
 
