@@ -127,14 +127,9 @@ class PPOConfig:
             raise ValueError(f"action_distribution must be 'normal' or 'tanh_normal', got {self.action_distribution!r}")
         if self.action_center not in ACTION_CENTERS:
             raise ValueError(f"action_center must be one of {list(ACTION_CENTERS)}, got {self.action_center!r}")
-        if self.policy_init_scale is not None and not (
-                isinstance(self.policy_init_scale, (int, float)) and 0.0 < self.policy_init_scale <= 10.0):
-            raise ValueError(f"policy_init_scale must be in (0, 10] (gain of the action head's orthogonal init) or "
-                             f"None (Brax's lecun_uniform), got {self.policy_init_scale!r}")
-        if self.action_mean_clip is not None and not (
-                isinstance(self.action_mean_clip, (int, float)) and 0.0 < self.action_mean_clip <= 10.0):
-            raise ValueError(f"action_mean_clip must be in (0, 10] (bound of the Gaussian's mean) or None, "
-                             f"got {self.action_mean_clip!r}")
+        _check_positive_or_none("policy_init_scale", self.policy_init_scale,
+                                "gain of the action head's orthogonal init", "None (Brax's lecun_uniform)")
+        _check_positive_or_none("action_mean_clip", self.action_mean_clip, "bound of the Gaussian's mean", "None")
         if not 0.01 <= self.init_action_std <= 10.0:
             raise ValueError(f"init_action_std must be in [0.01, 10] (std of the actions in [-1, 1]), "
                              f"got {self.init_action_std}")
@@ -163,6 +158,12 @@ class PPOConfig:
         kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items() if k in names}
         kw.update({k: v for k, v in _LEGACY.items() if k not in d})
         return cls(**kw)
+
+
+def _check_positive_or_none(name: str, value, meaning: str, off: str) -> None:
+    """ValueError naming `name` unless `value` is None (off) or a number in (0, 10]."""
+    if value is not None and not (isinstance(value, (int, float)) and 0.0 < value <= 10.0):
+        raise ValueError(f"{name} must be in (0, 10] ({meaning}) or {off}, got {value!r}")
 
 
 ACTION_CENTERS = ("path_planner", "zero")

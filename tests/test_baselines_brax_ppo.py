@@ -247,14 +247,10 @@ def tiny_run(tmp_path_factory):
     from baselines import calibration
 
     cfg = PPOConfig(**TINY)
-    cwd, speed_for = os.getcwd(), calibration.speed_for
-    os.chdir(base)
-    calibration.speed_for = lambda env, path=None: TINY_SPEED
-    try:
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(base)
+        mp.setattr(calibration, "speed_for", lambda env, path=None: TINY_SPEED)
         summary, params = brax_ppo.train_with_params(cfg, "run", progress=False)
-    finally:
-        os.chdir(cwd)
-        calibration.speed_for = speed_for
     return os.path.join(base, "run"), cfg, summary, params
 
 
