@@ -4,22 +4,23 @@
     diwbench run --task Outline-Noisy-v0 --policy constant:1.2,0.05 --slice 0 --video out/run.mp4
     diwbench run --task Outline-Noisy-v0 --policy runs/ppo/ --slice 0     # a PPO checkpoint
 
-POLICY: `baseline` (the calibrated path planner), `constant:SPEED_MM_S,OFFSET_MM`, or a
-checkpoint directory of `python -m baselines.brax_ppo`.
+POLICY: `baseline` (the calibrated path planner), `constant:SPEED_MM_S,OFFSET_MM`,
+`width-feedback[:GAIN]` (baselines.width_feedback), or a checkpoint directory of
+`python -m baselines.brax_ppo` (see baselines.controllers).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 
+from baselines.controllers import POLICY_HELP, parse_policy
 from diwbench.bench.common import write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", required=True, help="task id (`diwbench tasks` lists them)")
-    parser.add_argument("--policy", default="baseline", help="baseline | constant:SPEED,OFFSET | CHECKPOINT_DIR")
+    parser.add_argument("--policy", default="baseline", help=POLICY_HELP)
     parser.add_argument("--slice", type=int, default=0, help="index of the slice in the task's split (default 0)")
     parser.add_argument("--split", default=None, help="override the task's split (train, held_out, all)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the flow-noise draw")
@@ -28,28 +29,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--video", metavar="OUT", help="write a video of the print (.mp4 or .gif)")
     parser.add_argument("--json", nargs="?", const="-", metavar="FILE",
                         help="write the metrics as JSON to FILE (no FILE: to stdout)")
-
-
-def parse_policy(text: str, env):
-    """policy_fn(obs, key) -> actions (batched) for a POLICY argument."""
-    from baselines import path_planner
-
-    if text == "baseline":
-        return path_planner.make_policy(env), {"policy": "baseline"}
-    if text.startswith("constant:"):
-        try:
-            speed, offset = (float(x) for x in text[len("constant:"):].split(","))
-        except ValueError:
-            raise ValueError(f"--policy {text!r}: expected constant:SPEED_MM_S,OFFSET_MM, e.g. constant:1.0,0.0") from None
-        return path_planner.constant_policy(speed, offset), {"policy": "constant", "speed_mm_s": speed, "offset_mm": offset}
-    if os.path.isdir(text):
-        import jax
-
-        from baselines.brax_ppo import load_policy
-
-        single = load_policy(text)
-        return (lambda obs, key=None: jax.vmap(single)(obs)), {"policy": "checkpoint", "checkpoint": os.path.abspath(text)}
-    raise ValueError(f"--policy {text!r}: expected 'baseline', 'constant:SPEED,OFFSET' or an existing checkpoint directory")
 
 
 def run(args: argparse.Namespace) -> int:

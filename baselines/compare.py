@@ -1,0 +1,119 @@
+"""Compare two controllers on a task's slices, paired (the same flow-noise draw per slice).
+
+    python -m baselines.compare --task Outline-Noisy-v0 --split train --policy width-feedback:0.5
+    python -m baselines.compare --task Outline-Noisy-v0 --split heldout --reference constant:1.27,0 \\
+        --policy runs/ppo --json out.json --png out.png
+
+Both controllers print every slice in one batch of 2n envs (`paired_policy`), so each slice's
+two prints share their reset key and flow noise; the result is the per-slice improvement of
+the average offset (reference minus policy, mm) and the paired t-test, as in
+`python -m baselines.brax_ppo eval`, for any two POLICY strings (baselines.controllers).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+from baselines.controllers import POLICY_HELP, parse_policy
+
+_SPLITS = {"heldout": "held_out", "held_out": "held_out", "held-out": "held_out", "train": "train", "all": "all"}
+
+
+def compare(task: str, policy: str, reference: str = "baseline", split: str = "held_out", max_slices: int | None = None,
+            seed: int = 0, png: str | None = None, console=None, progress: bool = True, env=None) -> dict[str, Any]:
+    """Paired comparison of `policy` against `reference` on `split` of `task` (see module doc)."""
+    import jax
+
+    from baselines.brax_ppo import make_env, paired_policy
+    from baselines.evaluation_stats import paired_improvement, plot_improvement
+    from diwbench.evaluate import print_slices, progress_bar
+
+    if split not in _SPLITS:
+        raise ValueError(f"split must be one of {sorted(_SPLITS)}, got {split!r}")
+    if max_slices is not None and max_slices < 1:
+        raise ValueError(f"max_slices must be >= 1, got {max_slices}")
+    env = env if env is not None else make_env(task, split=_SPLITS[split])
+    ref_fn, ref_info = parse_policy(reference, env)
+    pol_fn, pol_info = parse_policy(policy, env)
+    n = int(env.n_slices) if max_slices is None else min(int(env.n_slices), max_slices)
+    idx = np.arange(n)
+    from rich.console import Console
+
+    console = console or Console(stderr=True)
+    console.print(f"[bold]compare[/bold] {task} {_SPLITS[split]}: {n} slices x ({reference}, {policy}) in one batch of {2 * n}")
+    t0 = time.perf_counter()
+    with progress_bar(console, int(env.episode_limit), 2 * n, enabled=progress) as on_chunk:
+        res = print_slices(env, paired_policy(ref_fn, pol_fn, n), np.concatenate([idx, idx]), jax.random.PRNGKey(seed),
+                           on_chunk=on_chunk)
+    wall = time.perf_counter() - t0
+    ref = {k: np.asarray(v)[:n] for k, v in res.items() if np.ndim(v) >= 1}
+    pol = {k: np.asarray(v)[n:] for k, v in res.items() if np.ndim(v) >= 1}
+    stats = paired_improvement(ref["average_offset_mm"], pol["average_offset_mm"])
+    improvement = ref["average_offset_mm"] - pol["average_offset_mm"]
+    out: dict[str, Any] = {
+        "task": task, "split": _SPLITS[split], "seed": seed, "n_slices": n, "wall_s": wall,
+        "reference": {"name": reference, **ref_info}, "policy": {"name": policy, **pol_info},
+        "device": jax.devices()[0].platform, "average_offset": stats,
+        "slices": {"slice_index": idx.tolist(), "improvement_mm": improvement.tolist(),
+                   **{f"{side}_{m}": d[m].tolist() for side, d in (("reference", ref), ("policy", pol))
+                      for m in ("average_offset_mm", "under_mm", "over_mm", "height_std_um", "steps")}},
+    }
+    if env.task == "infill":
+        out["height_std_um"] = paired_improvement(ref["height_std_um"], pol["height_std_um"])
+    if png:
+        p_one = stats["p_one_sided"]
+        plot_improvement(improvement, png, labels=[str(i) for i in idx],
+                         title=f"{task} {_SPLITS[split]}: {reference} - {policy}, mean {stats['mean_improvement']:+.4f} mm"
+                         + (f", one-sided p {p_one:.3g}" if math.isfinite(p_one) else ""))
+        out["png"] = png
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m baselines.compare", description=__doc__.splitlines()[0])
+    p.add_argument("--task", required=True, help="task id (`diwbench tasks` lists them)")
+    p.add_argument("--policy", required=True, help=POLICY_HELP)
+    p.add_argument("--reference", default="baseline", help=f"the controller compared against (default baseline): {POLICY_HELP}")
+    p.add_argument("--split", default="heldout", help="heldout (default), train or all")
+    p.add_argument("--slices", type=int, default=None, metavar="N", help="only the first N slices of the split")
+    p.add_argument("--seed", type=int, default=0, help="seed of the flow-noise draws (default 0)")
+    p.add_argument("--json", nargs="?", const="-", metavar="FILE", help="write the result as JSON to FILE (no FILE: stdout)")
+    p.add_argument("--png", metavar="OUT", help="bar chart of the improvement per slice")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    import json
+
+    from rich.console import Console
+
+    from baselines.evaluation_stats import json_safe
+    from diwbench.bench.common import write_json
+
+    args = build_parser().parse_args(argv)
+    console = Console(stderr=True)
+    try:
+        out = compare(args.task, args.policy, args.reference, args.split, args.slices, args.seed, args.png,
+                      console=console, progress=not args.no_progress)
+    except (ValueError, KeyError) as err:
+        console.print(f"[red]baselines.compare: {err}[/red]")
+        return 2
+    s = out["average_offset"]
+    console.print(f"{args.policy} vs {args.reference}: mean improvement {s['mean_improvement']:+.4f} mm, "
+                  f"{round(s['fraction_improved'] * s['n'])}/{s['n']} slices improved, one-sided p {s['p_one_sided']:.3g}")
+    if args.json == "-":
+        print(json.dumps(json_safe(out), indent=2))
+    elif args.json:
+        write_json(args.json, json_safe(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,99 @@
+"""A hand-written closed-loop reference: the path planner's plan with the speed set by the bead
+width that the in-situ view shows just behind the nozzle.
+
+It measures how much closed-loop gain the outline task offers to a controller that sees only
+the observation, so that a learned policy's gain can be put next to it:
+
+    w    = mean over the window's columns of (covered rows x pixel size)       (mm)
+    v    = v_planner * (w / w_planned) ** gain                                 (mm/s)
+    a    = (action_for(v), offset 0)
+
+The window spans `window_mm` of the view behind the masked centre (the bead laid in the last
+one or two 0.315 mm steps), `band_mm` to either side of the path. A wider bead than planned
+means more flow than planned, so the nozzle speeds up; a narrower one slows it down. Bead
+width grows about as (flow / speed) ** 0.48 in the simulator (baselines/calibration.json), so
+gain 0.5 cancels about a third of a slow flow deviation; larger gains overshoot, since the
+window sees beads laid at the speeds this law set. The gain was chosen on the train split
+(docs/results.md). Outline tasks only: their height channel is coverage (0/1); in the infill
+views the neighbouring lines fill the band.
+
+No library offers a controller of our observation; it is a few lines of JAX on the view.
+"""
+
+from __future__ import annotations
+
+import numbers
+from typing import Callable
+
+import jax.numpy as jnp
+import numpy as np
+
+from baselines import calibration
+from diwbench.envs.observation import PIXELS_KEY, mask_bounds, view_offsets_mm
+from diwbench.envs.print_env import MAX_SPEED_MM_S, MIN_SPEED_MM_S
+
+VIEW_MM = 3.5
+"""Side of the environments' in-situ view, mm (84 px)."""
+PIXELS = 84
+MASK_FRACTION = 1.0 / 7.0
+DEFAULT_GAIN = 0.5
+
+
+def _nonneg(name: str, value, hi: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not 0.0 <= float(value) <= hi:
+        raise ValueError(f"{name} must be a number in [0, {hi}], got {value!r}")
+    return float(value)
+
+
+def window_mask(window_mm: float = 0.5, band_mm: float = 0.5) -> np.ndarray:
+    """(84, 84) float32 0/1: the view pixels within `window_mm` behind the masked centre (along
+    travel, u < 0) and within `band_mm` of the path (|v|), mm."""
+    window_mm = _nonneg("window_mm", window_mm, VIEW_MM / 2)
+    band_mm = _nonneg("band_mm", band_mm, VIEW_MM / 2)
+    if window_mm == 0.0 or band_mm == 0.0:
+        raise ValueError(f"window_mm and band_mm must be > 0, got {window_mm}, {band_mm}")
+    u, v = view_offsets_mm(VIEW_MM, PIXELS)
+    lo, _ = mask_bounds(PIXELS, MASK_FRACTION)
+    u_mask = (lo + 0.5 - PIXELS / 2.0) * VIEW_MM / PIXELS  # centre u of the first masked column
+    inside = (u < u_mask) & (u >= u_mask - window_mm) & (np.abs(v) <= band_mm)
+    return inside.astype(np.float32)
+
+
+def observed_width_mm(pixels: jnp.ndarray, mask: np.ndarray) -> jnp.ndarray:
+    """Bead width (mm) in the window: covered pixels / window columns x pixel size.
+
+    pixels: (..., 84, 84, 3) views (channel 0 = coverage); returns shape (...)."""
+    cols = float(np.count_nonzero(mask.any(axis=0)))
+    covered = jnp.sum(pixels[..., 0] * jnp.asarray(mask), axis=(-2, -1))
+    return covered / cols * (VIEW_MM / PIXELS)
+
+
+def feedback_policy(speed_mm_s: float, planned_width_mm: float, gain: float = DEFAULT_GAIN,
+                    window_mm: float = 0.5, band_mm: float = 0.5) -> Callable:
+    """policy_fn(obs, key) -> (..., 2) actions of the width-feedback law around `speed_mm_s`."""
+    if not MIN_SPEED_MM_S <= float(speed_mm_s) <= MAX_SPEED_MM_S:
+        raise ValueError(f"speed_mm_s must be in [{MIN_SPEED_MM_S}, {MAX_SPEED_MM_S}] mm/s, got {speed_mm_s}")
+    if not float(planned_width_mm) > 0:
+        raise ValueError(f"planned_width_mm must be > 0, got {planned_width_mm}")
+    gain = _nonneg("gain", gain, 4.0)
+    mask = window_mask(window_mm, band_mm)
+
+    def policy(obs, key=None):
+        del key
+        pixels = obs[PIXELS_KEY] if isinstance(obs, dict) else obs
+        if pixels.shape[-3:] != (PIXELS, PIXELS, 3):
+            raise ValueError(f"obs[{PIXELS_KEY!r}] must end in ({PIXELS}, {PIXELS}, 3), got {pixels.shape}")
+        ratio = jnp.clip(observed_width_mm(pixels, mask) / planned_width_mm, 0.25, 4.0)
+        v = jnp.clip(speed_mm_s * ratio ** gain, MIN_SPEED_MM_S, MAX_SPEED_MM_S)
+        a0 = 2.0 * (v - MIN_SPEED_MM_S) / (MAX_SPEED_MM_S - MIN_SPEED_MM_S) - 1.0
+        return jnp.stack([a0, jnp.zeros_like(a0)], axis=-1).astype(jnp.float32)
+
+    return policy
+
+
+def make_policy(env, gain: float = DEFAULT_GAIN, calibration_file=None) -> Callable:
+    """The width-feedback controller for an outline env, around its calibrated planner speed."""
+    if getattr(env, "task", None) != "outline":
+        raise ValueError(f"the width-feedback controller needs an outline task (coverage view), "
+                         f"got task {getattr(env, 'task', None)!r}")
+    return feedback_policy(calibration.speed_for(env, calibration_file), env.bead_width_mm, gain)

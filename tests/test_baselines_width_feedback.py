@@ -1,0 +1,93 @@
+"""The width-feedback reference controller and the paired `baselines.compare` tool."""
+
+import json
+
+import numpy as np
+import pytest
+
+from baselines import width_feedback
+from baselines.compare import main as compare_main
+from baselines.controllers import parse_policy
+from baselines.path_planner import action_for
+
+PX = 3.5 / 84
+
+
+def _view(rows_covered: int, batch: int = 1) -> np.ndarray:
+    """Views whose coverage channel holds a straight bead `rows_covered` px wide along +x."""
+    v = np.zeros((batch, 84, 84, 3), np.float32)
+    lo = 42 - rows_covered // 2
+    v[:, lo:lo + rows_covered, :36, 0] = 1.0  # behind the masked centre [36, 48)
+    return v
+
+
+def test_window_lies_behind_the_nozzle_mask_and_around_the_path():
+    m = width_feedback.window_mask(0.5, 0.5)
+    rows, cols = np.nonzero(m)
+    assert m.shape == (84, 84) and m.dtype == np.float32
+    assert cols.min() == 24 and cols.max() == 35  # 0.5 mm = 12 px before the mask's first column
+    assert rows.min() == 30 and rows.max() == 53  # |v| <= 0.5 mm
+    with pytest.raises(ValueError, match="window_mm"):
+        width_feedback.window_mask(-1.0, 0.5)
+
+
+@pytest.mark.parametrize("rows", [0, 6, 14, 20])
+def test_observed_width_counts_covered_rows(rows):
+    w = width_feedback.observed_width_mm(_view(rows, 3), width_feedback.window_mask())
+    assert w.shape == (3,)
+    np.testing.assert_allclose(np.asarray(w), rows * PX, rtol=1e-6)
+
+
+def test_speed_rises_with_a_wider_bead_and_falls_with_a_narrower_one():
+    planned = 14 * PX
+    pol = width_feedback.feedback_policy(1.2, planned, gain=0.5)
+    narrow, right, wide = (np.asarray(pol({"pixels/view": _view(r)}))[0] for r in (10, 14, 20))
+    np.testing.assert_allclose(right, np.asarray(action_for(1.2)), atol=1e-6)
+    assert narrow[0] < right[0] < wide[0]
+    assert narrow[1] == right[1] == wide[1] == 0.0
+    # the law: v = 1.2 * (w / planned) ** gain
+    v_wide = 0.2 + (wide[0] + 1) / 2 * 1.8
+    assert v_wide == pytest.approx(1.2 * (20 / 14) ** 0.5, rel=1e-5)
+    # gain 0 is the planner; the output is (batch, 2) float32
+    a = np.asarray(width_feedback.feedback_policy(1.2, planned, gain=0.0)({"pixels/view": _view(20, 4)}))
+    assert a.shape == (4, 2) and a.dtype == np.float32
+    np.testing.assert_allclose(a, np.broadcast_to(np.asarray(action_for(1.2)), (4, 2)), atol=1e-6)
+
+
+def test_bad_settings_and_tasks_are_refused():
+    with pytest.raises(ValueError, match="gain"):
+        width_feedback.feedback_policy(1.2, 0.6, gain=-1)
+    with pytest.raises(ValueError, match="speed_mm_s"):
+        width_feedback.feedback_policy(5.0, 0.6)
+
+    class Infill:
+        task = "infill"
+
+    with pytest.raises(ValueError, match="outline task"):
+        width_feedback.make_policy(Infill())
+    with pytest.raises(ValueError, match="width-feedback:GAIN"):
+        parse_policy("width-feedback:fast", Infill())
+    pol = width_feedback.feedback_policy(1.2, 0.6)
+    with pytest.raises(ValueError, match="must end in"):
+        pol({"pixels/view": np.zeros((2, 64, 64, 3), np.float32)})
+
+
+def test_compare_pairs_the_noise_draws(tmp_path):
+    """A controller against itself differs by exactly 0 on every slice (same noise per slice);
+    gain 0 is the planner."""
+    out = tmp_path / "cmp.json"
+    rc = compare_main(["--task", "Outline-Tiny-Noisy-v0", "--split", "all", "--slices", "2",
+                       "--policy", "width-feedback:0", "--json", str(out), "--png", str(tmp_path / "cmp.png"),
+                       "--no-progress"])
+    assert rc == 0
+    r = json.loads(out.read_text())
+    assert r["n_slices"] == 2 and r["policy"]["gain"] == 0.0 and r["reference"]["policy"] == "baseline"
+    assert r["slices"]["improvement_mm"] == [0.0, 0.0]
+    assert all(x > 0 for x in r["slices"]["reference_average_offset_mm"])
+    assert (tmp_path / "cmp.png").stat().st_size > 5_000
+
+
+def test_compare_bad_input_is_one_line_error(capsys):
+    assert compare_main(["--task", "Outline-Tiny-v0", "--policy", "nope", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "existing checkpoint directory" in " ".join(err.split()) and "Traceback" not in err
