@@ -100,6 +100,7 @@ class PPOConfig:
     policy_init_scale: float | None = 0.01  # orthogonal init gain of the action head; None: Brax's
     action_center: str = "path_planner"  # residual around the calibrated path planner, or "zero"
     action_mean_clip: float | None = 1.0  # "normal": mean soft-saturated into (-c, c); None: unbounded
+    action_scale: tuple[float, ...] | None = None  # per-channel reach of the policy's action, [0, 1]; None: 1
     env_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def validate(self, device_count: int = 1) -> "PPOConfig":
@@ -130,6 +131,14 @@ class PPOConfig:
         _check_positive_or_none("policy_init_scale", self.policy_init_scale,
                                 "gain of the action head's orthogonal init", "None (Brax's lecun_uniform)")
         _check_positive_or_none("action_mean_clip", self.action_mean_clip, "bound of the Gaussian's mean", "None")
+        if self.action_scale is not None:
+            k = tuple(self.action_scale)
+            if not k or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                                and 0.0 <= x <= 1.0 for x in k):
+                raise ValueError(f"action_scale must be one value in [0, 1] per action channel (e.g. 1,0: the "
+                                 f"policy moves the speed only), got {self.action_scale!r}")
+            if not any(k):
+                raise ValueError(f"action_scale: at least one channel must be > 0, got {self.action_scale!r}")
         if not 0.01 <= self.init_action_std <= 10.0:
             raise ValueError(f"init_action_std must be in [0.01, 10] (std of the actions in [-1, 1]), "
                              f"got {self.init_action_std}")
@@ -369,10 +378,11 @@ class Policy:
     dict {"pixels/view": (84, 84, 3)}, jit-compiled; `batched(obs, key) -> actions` (n, 2).
     Actions are clipped to [-1, 1] as the environment clips them (a Gaussian policy's mean or
     samples may lie outside; a tanh-normal's never do). A residual policy's network output is
-    added to `action_center` (2,) first, as `ResidualActionWrapper` did in training."""
+    scaled by `action_scale` (2,) and added to `action_center` (2,) first, as
+    `ResidualActionWrapper` did in training."""
 
     def __init__(self, infer: Callable, step_dir: str, step: int, observation_size: Any, deterministic: bool,
-                 action_center: Sequence[float] | None = None):
+                 action_center: Sequence[float] | None = None, action_scale: Sequence[float] | None = None):
         import jax
         import jax.numpy as jnp
 
@@ -381,10 +391,12 @@ class Policy:
         self.step_dir, self.step, self.observation_size, self.deterministic = step_dir, step, observation_size, deterministic
         self.action_center = None if action_center is None else np.asarray(action_center, np.float32)
         center = 0.0 if action_center is None else jnp.asarray(self.action_center)
+        self.action_scale = None if action_scale is None else np.asarray(action_scale, np.float32)
+        scale = 1.0 if action_scale is None else jnp.asarray(self.action_scale)
         key0 = jax.random.PRNGKey(0)
 
         def act(obs, key):
-            return residual_action(infer(obs, key)[0], center)
+            return residual_action(infer(obs, key)[0], center, scale)
 
         def single(obs):
             batched = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32)[None], obs)
@@ -410,7 +422,8 @@ def load_policy(checkpoint: str, deterministic: bool = True) -> Policy:
     if obs_size is None:
         obs_size = brax_compat.saved_observation_size(brax_compat.load_config(step_dir).to_dict())
     center = (run or {}).get("action_center_value")  # absent: a run from before residual policies
-    return Policy(infer, step_dir, step, obs_size, deterministic, action_center=center)
+    scale = (run or {}).get("action_scale_value")  # absent: a run from before action scales (all 1)
+    return Policy(infer, step_dir, step, obs_size, deterministic, action_center=center, action_scale=scale)
 
 
 # --------------------------------------------------------------------------------------------
@@ -634,10 +647,11 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
     build_s = time.perf_counter() - t_build
     # a resumed run keeps the centre it started with, whatever the calibration says now
     center = (saved or {}).get("action_center_value") or action_center_for(cfg, env)
-    if any(c != 0.0 for c in center):
+    scale = (saved or {}).get("action_scale_value") or action_scale_for(cfg, env)
+    if any(c != 0.0 for c in center) or any(k != 1.0 for k in scale):
         from diwbench.envs.wrappers import ResidualActionWrapper
 
-        env = ResidualActionWrapper(env, center)
+        env = ResidualActionWrapper(env, center, scale)
     if wrap_env_fn is None:
         wrap_env_fn = default_wrap_env_fn()
     episode_length = int(env.episode_limit)
@@ -649,7 +663,7 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
     config_record = {
         "task": cfg.task, "hyperparameters": cfg.to_json(), "devices": devices, "versions": _versions(),
         "observation_size": obs_size, "action_size": int(env.action_size), "episode_length": episode_length,
-        "action_center_value": list(center),
+        "action_center_value": list(center), "action_scale_value": list(scale),
         "steps_per_training_step": cfg.steps_per_training_step, "total_steps": total, "segments": segments,
         "annealing": ("learning rate: linear to 0 per minibatch update (optax schedule given to Brax's Adam); "
                       "entropy cost: constant per segment at the linear schedule's midpoint value"),
@@ -658,7 +672,8 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
                       cfg.action_distribution.replace("_", "-"),
                       f" (initial std {cfg.init_action_std:g}, state-independent, clipped to [-1, 1] by the env)"
                       if cfg.action_distribution == "normal" else "",
-                      f"; actions added to {cfg.action_center.replace('_', ' ')} action" if cfg.action_center != "zero" else ""),
+                      f"; actions added to {cfg.action_center.replace('_', ' ')} action" if cfg.action_center != "zero" else "")
+                   + (f", scaled by {list(scale)} per channel" if any(k != 1.0 for k in scale) else ""),
     }
     os.makedirs(out, exist_ok=True)
     if saved is None:
@@ -747,6 +762,18 @@ def action_center_for(cfg: PPOConfig, env) -> list[float]:
         raise ValueError(f"action_center 'path_planner' needs the path planner's calibrated speed of the task "
                          f"({err}); or train with --action-center zero") from None
     return [float(a) for a in np.asarray(action_for(speed, 0.0))]
+
+
+def action_scale_for(cfg: PPOConfig, env) -> list[float]:
+    """The per-channel scale of the policy's action (`ResidualActionWrapper`): cfg.action_scale,
+    or 1 for every channel. ValueError if its length is not the env's action size."""
+    n = int(env.action_size)
+    if cfg.action_scale is None:
+        return [1.0] * n
+    if len(cfg.action_scale) != n:
+        raise ValueError(f"action_scale has {len(cfg.action_scale)} values, but the task's env has {n} action "
+                         f"channels (speed, offset): give one per channel, e.g. --action-scale 1,0")
+    return [float(k) for k in cfg.action_scale]
 
 
 def _write_json(path: str, obj: Any) -> None:
@@ -871,6 +898,13 @@ def _ints(text: str) -> tuple[int, ...]:
     return vals
 
 
+def _floats(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, e.g. 1,0; got {text!r}") from None
+
+
 def _env_override(text: str) -> tuple[str, Any]:
     from diwbench.registry import parse_override
 
@@ -924,6 +958,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="bound of the Gaussian policy's mean, soft-saturated (default 1); <= 0: unbounded")
     t.add_argument("--action-center", default=d.action_center, choices=list(ACTION_CENTERS),
                    help="actions are corrections to the calibrated path planner's (default) or absolute")
+    t.add_argument("--action-scale", type=_floats, default=d.action_scale, metavar="S_SPEED,S_OFFSET",
+                   help="reach of the policy's action per channel, in [0, 1] (default 1,1); 1,0: speed only, "
+                        "the offset stays on the planned path")
     t.add_argument("--env", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
                    help="an override for diwbench.make (JSON value), repeatable")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -988,6 +1025,7 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             policy_init_scale=_positive_or_none(args.policy_init_scale),
             action_center=args.action_center,
             action_mean_clip=_positive_or_none(args.action_mean_clip),
+            action_scale=args.action_scale,
         )
         result = train(cfg, out, resume=args.resume, progress=not args.no_progress)
     from baselines.evaluation_stats import json_safe

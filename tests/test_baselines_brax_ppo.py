@@ -164,6 +164,46 @@ def test_residual_action_wrapper_adds_the_center_and_clips():
             ResidualActionWrapper(FakePixelEnv(), bad)
 
 
+def test_residual_action_scale_limits_each_channel():
+    from diwbench.envs.wrappers import ResidualActionWrapper
+
+    env = ResidualActionWrapper(FakePixelEnv(), [0.5, -0.25], [1.0, 0.0])
+    st = env.reset_to(jax.random.PRNGKey(0), 1)
+    target = np.asarray(st.info["target"])
+    for a in ([0.3, 0.9], [-0.2, -1.0]):
+        sent = np.clip([0.5 + a[0], -0.25], -1.0, 1.0)  # scale 0: the offset channel stays at its centre
+        got = env.step(st, jnp.asarray(a))
+        np.testing.assert_allclose(float(got.reward), -np.mean(np.abs(sent - target)), rtol=1e-6)
+    for bad in ([1.0], [1.0, -0.5], [1.0, 2.0], [float("nan"), 1.0]):
+        with pytest.raises(ValueError, match="scale must be 2 values in"):
+            ResidualActionWrapper(FakePixelEnv(), [0.0, 0.0], bad)
+    for bad in ((1.0, 1.5), (0.0, 0.0), (), (True, 1.0)):
+        with pytest.raises(ValueError, match="action_scale"):
+            PPOConfig(task="x", action_scale=bad).validate()
+    with pytest.raises(ValueError, match="action_scale has 3 values"):
+        brax_ppo.action_scale_for(PPOConfig(task="x", action_scale=(1.0, 0.0, 1.0)), FakePixelEnv())
+    assert brax_ppo.action_scale_for(PPOConfig(task="x"), FakePixelEnv()) == [1.0, 1.0]
+    assert brax_ppo.parse_args(["--task", "x", "--action-scale", "1,0"])[1].action_scale == (1.0, 0.0)
+
+
+def test_speed_only_run_never_moves_the_offset(tmp_path):
+    """--action-scale 1,0: the run records the scale and its loaded policy keeps the offset channel
+    at the centre, whatever it sees."""
+    cfg = PPOConfig(task="fake", num_timesteps=32, num_envs=4, unroll_length=4, batch_size=4, num_minibatches=2,
+                    num_updates_per_batch=1, conv_channels=(4,), conv_kernels=(4,), conv_strides=(4,),
+                    hidden_sizes=(8,), action_center="zero", action_scale=(1.0, 0.0), anneal_segments=1,
+                    policy_init_scale=None)
+    out = str(tmp_path / "run")
+    brax_ppo.train(cfg, out, env=FakePixelEnv(), progress=False)
+    with open(os.path.join(out, "config.json")) as f:
+        assert json.load(f)["action_scale_value"] == [1.0, 0.0]
+    policy = brax_ppo.load_policy(out)
+    np.testing.assert_allclose(policy.action_scale, [1.0, 0.0])
+    obs = {"pixels/view": jax.random.uniform(jax.random.PRNGKey(3), (5, 16, 16, 3))}
+    a = np.asarray(policy.batched(obs, jax.random.PRNGKey(0)))
+    assert a.shape == (5, 2) and np.all(a[:, 1] == 0.0) and np.ptp(a[:, 0]) > 0
+
+
 def test_path_planner_center_needs_a_calibration():
     with pytest.raises(ValueError, match="--action-center zero"):
         brax_ppo.action_center_for(PPOConfig(task="fake"), FakePixelEnv())

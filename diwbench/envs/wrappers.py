@@ -11,8 +11,8 @@ a step); only a burst of more, such as the truncation of many episodes at once, 
 reset of the whole batch. The three branches give the same result (each env's reset key is
 its own). Pass `wrap_for_training` to `brax.training.agents.ppo.train` as `wrap_env_fn`.
 
-`ResidualActionWrapper` makes the action a correction to a fixed one (a residual policy):
-the env receives clip(center + action, -1, 1).
+`ResidualActionWrapper` makes the action a (scaled) correction to a fixed one (a residual policy):
+the env receives clip(center + scale * action, -1, 1).
 """
 
 from __future__ import annotations
@@ -93,26 +93,33 @@ class FreshAutoResetWrapper(Wrapper):
 
 
 class ResidualActionWrapper(Wrapper):
-    """The wrapped env steps with clip(center + action, -1, 1): a policy acting through it
-    gives corrections to the fixed action `center` (action_size,), in the env's normalised
+    """The wrapped env steps with clip(center + scale * action, -1, 1): a policy acting through
+    it gives corrections to the fixed action `center` (action_size,), in the env's normalised
     units, and an action of 0 reproduces the controller that always commands `center`
-    (for a print env: the path planner at its calibrated speed; baselines.path_planner)."""
+    (for a print env: the path planner at its calibrated speed; baselines.path_planner).
+    `scale` (action_size,) in [0, 1], default 1, is how far each channel's correction reaches:
+    0 keeps that channel at `center` whatever the policy outputs (e.g. a speed-only policy)."""
 
-    def __init__(self, env: Env, center):
+    def __init__(self, env: Env, center, scale=None):
         super().__init__(env)
         c = np.asarray(center, np.float32)
         if c.shape != (env.action_size,) or not np.all(np.isfinite(c)) or np.any(np.abs(c) > 1.0):
             raise ValueError(f"center must be {env.action_size} finite values in [-1, 1] (the env's action "
                              f"box), got {np.asarray(center).tolist()}")
+        k = np.ones(env.action_size, np.float32) if scale is None else np.asarray(scale, np.float32)
+        if k.shape != (env.action_size,) or not np.all(np.isfinite(k)) or np.any(k < 0.0) or np.any(k > 1.0):
+            raise ValueError(f"scale must be {env.action_size} values in [0, 1] (one per action channel), "
+                             f"got {np.asarray(scale).tolist()}")
         self.center = c
+        self.scale = k
 
     def step(self, state: State, action: jax.Array) -> State:
-        return self.env.step(state, residual_action(action, self.center))
+        return self.env.step(state, residual_action(action, self.center, self.scale))
 
 
-def residual_action(action: jax.Array, center) -> jax.Array:
-    """The env action clip(center + action, -1, 1) of a residual policy's `action` (..., A)."""
-    return jnp.clip(action + center, -1.0, 1.0)
+def residual_action(action: jax.Array, center, scale=1.0) -> jax.Array:
+    """The env action clip(center + scale * action, -1, 1) of a residual policy's `action` (..., A)."""
+    return jnp.clip(scale * action + center, -1.0, 1.0)
 
 
 def wrap_for_training(
