@@ -409,9 +409,11 @@ class Policy:
         return self._single(obs)
 
 
-def load_policy(checkpoint: str, deterministic: bool = True) -> Policy:
+def load_policy(checkpoint: str, deterministic: bool = True, action_scale: Sequence[float] | None = None) -> Policy:
     """The policy of the last checkpoint under `checkpoint` (run dir, checkpoints dir or a step
-    dir); deterministic = the mode of the action distribution (its mean, or tanh of it)."""
+    dir); deterministic = the mode of the action distribution (its mean, or tanh of it).
+    action_scale: (2,) in [0, 1] instead of the run's, a diagnostic (1,0: the policy's speed with
+    the offset on the path; 0,1: its offset at the planner's speed)."""
     brax_compat.apply()
     step, step_dir = latest_checkpoint(checkpoint)
     run = find_run_config(step_dir)
@@ -423,6 +425,11 @@ def load_policy(checkpoint: str, deterministic: bool = True) -> Policy:
         obs_size = brax_compat.saved_observation_size(brax_compat.load_config(step_dir).to_dict())
     center = (run or {}).get("action_center_value")  # absent: a run from before residual policies
     scale = (run or {}).get("action_scale_value")  # absent: a run from before action scales (all 1)
+    if action_scale is not None:
+        k = np.asarray(action_scale, np.float64)
+        if k.shape != (2,) or not np.all(np.isfinite(k)) or np.any(k < 0) or np.any(k > 1):
+            raise ValueError(f"action_scale must be 2 values in [0, 1] (speed, offset), got {list(action_scale)}")
+        scale = k.tolist()
     return Policy(infer, step_dir, step, obs_size, deterministic, action_center=center, action_scale=scale)
 
 
@@ -806,13 +813,14 @@ def paired_policy(baseline_fn: Callable, policy_fn: Callable, n: int) -> Callabl
 
 def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, max_slices: int | None = None,
              seed: int = 0, png: str | None = None, env=None, baseline_fn: Callable | None = None,
-             console=None, progress: bool = True) -> dict[str, Any]:
+             console=None, progress: bool = True, action_scale: Sequence[float] | None = None) -> dict[str, Any]:
     """Print every slice of `split` with the path-planner baseline and with the policy under the
     same flow-noise draws; per-slice offsets, improvement (baseline - policy, mm) and the paired
     t-test. Both controllers run in one batch of 2n envs (`print_slices` on the slice indices
     listed twice), so each slice's two prints share their reset key, fold_in(key, slice), and
     with it the flow-noise draws; one compilation serves both. env, baseline_fn: overrides;
-    progress: a progress bar of control steps and finished prints (on `console`)."""
+    progress: a progress bar of control steps and finished prints (on `console`); action_scale:
+    evaluate with this per-channel scale instead of the run's (`load_policy`)."""
     import jax
 
     from baselines.evaluation_stats import paired_improvement, plot_improvement
@@ -820,7 +828,7 @@ def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, 
 
     if split not in _SPLITS:
         raise ValueError(f"split must be one of {sorted(_SPLITS)}, got {split!r}")
-    policy = load_policy(checkpoint, deterministic=True)
+    policy = load_policy(checkpoint, deterministic=True, action_scale=action_scale)
     run = find_run_config(policy.step_dir) or {}
     task = task or run.get("task")
     if env is None:
@@ -857,6 +865,7 @@ def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, 
     result: dict[str, Any] = {
         "task": task, "split": _SPLITS[split], "checkpoint": policy.step_dir, "checkpoint_step": policy.step,
         "seed": seed, "n_slices": n, "wall_s": wall, "average_offset": stats,
+        "action_scale": None if policy.action_scale is None else policy.action_scale.tolist(),
         "slices": {
             "slice_index": idx.tolist(),
             "baseline_average_offset_mm": base["average_offset_mm"].tolist(),
@@ -972,6 +981,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=0, help="seed of the flow-noise draws")
     e.add_argument("--baseline-speed", type=float, metavar="MM_S",
                    help="baseline at this constant speed (mm/s) instead of the calibrated path planner")
+    e.add_argument("--action-scale", type=_floats, default=None, metavar="S_SPEED,S_OFFSET",
+                   help="evaluate with this per-channel scale instead of the run's (1,0: the policy's speed "
+                        "with the offset on the planned path; 0,1: its offset at the planner's speed)")
     e.add_argument("--json", metavar="OUT")
     e.add_argument("--png", metavar="OUT", help="bar chart of the improvement per slice")
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -1004,7 +1016,8 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
 
             baseline_fn = constant_policy(args.baseline_speed, 0.0)
         result = evaluate(args.checkpoint, split=args.split, task=args.task, max_slices=args.slices,
-                          seed=args.seed, png=args.png, baseline_fn=baseline_fn, progress=not args.no_progress)
+                          seed=args.seed, png=args.png, baseline_fn=baseline_fn, progress=not args.no_progress,
+                          action_scale=args.action_scale)
     else:
         if not args.task and not args.resume:
             parser.error("--task is required (unless --resume)")

@@ -202,6 +202,11 @@ def test_speed_only_run_never_moves_the_offset(tmp_path):
     obs = {"pixels/view": jax.random.uniform(jax.random.PRNGKey(3), (5, 16, 16, 3))}
     a = np.asarray(policy.batched(obs, jax.random.PRNGKey(0)))
     assert a.shape == (5, 2) and np.all(a[:, 1] == 0.0) and np.ptp(a[:, 0]) > 0
+    # the evaluation's diagnostic override: the other channel alone
+    b = np.asarray(brax_ppo.load_policy(out, action_scale=(0.0, 1.0)).batched(obs, jax.random.PRNGKey(0)))
+    assert np.all(b[:, 0] == 0.0) and np.ptp(b[:, 1]) > 0
+    with pytest.raises(ValueError, match="action_scale must be 2 values"):
+        brax_ppo.load_policy(out, action_scale=(1.0, 2.0))
 
 
 def test_path_planner_center_needs_a_calibration():
