@@ -794,7 +794,7 @@ def _write_json(path: str, obj: Any) -> None:
 # --------------------------------------------------------------------------------------------
 # evaluation
 
-_SPLITS = {"heldout": "held_out", "held_out": "held_out", "held-out": "held_out", "train": "train", "all": "all"}
+SPLITS = {"heldout": "held_out", "held_out": "held_out", "held-out": "held_out", "train": "train", "all": "all"}
 
 
 def paired_policy(baseline_fn: Callable, policy_fn: Callable, n: int) -> Callable:
@@ -823,11 +823,11 @@ def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, 
     evaluate with this per-channel scale instead of the run's (`load_policy`)."""
     import jax
 
-    from baselines.evaluation_stats import paired_improvement, plot_improvement
+    from baselines.evaluation_stats import paired_improvement, plot_improvement, summary_title
     from diwbench.evaluate import print_slices, progress_bar
 
-    if split not in _SPLITS:
-        raise ValueError(f"split must be one of {sorted(_SPLITS)}, got {split!r}")
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
     policy = load_policy(checkpoint, deterministic=True, action_scale=action_scale)
     run = find_run_config(policy.step_dir) or {}
     task = task or run.get("task")
@@ -836,7 +836,7 @@ def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, 
             raise ValueError(f"task: no config.json found above {checkpoint}; pass --task")
         overrides = dict((run.get("hyperparameters") or {}).get("env_overrides") or {})
         overrides.pop("split", None)
-        env = make_env(task, split=_SPLITS[split], **overrides)
+        env = make_env(task, split=SPLITS[split], **overrides)
     if baseline_fn is None:
         from baselines.path_planner import make_policy
 
@@ -851,7 +851,7 @@ def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, 
     from rich.console import Console
 
     console = console or Console(stderr=True)
-    console.print(f"[bold]eval[/bold] {task} {_SPLITS[split]}: {n} slices x (baseline, PPO step {policy.step:,}) "
+    console.print(f"[bold]eval[/bold] {task} {SPLITS[split]}: {n} slices x (baseline, PPO step {policy.step:,}) "
                   f"in one batch of {2 * n}")
     t0 = time.perf_counter()
     with progress_bar(console, int(env.episode_limit), 2 * n, enabled=progress) as on_chunk:
@@ -863,7 +863,7 @@ def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, 
     improvement = base["average_offset_mm"] - pol["average_offset_mm"]
     stats = paired_improvement(base["average_offset_mm"], pol["average_offset_mm"])
     result: dict[str, Any] = {
-        "task": task, "split": _SPLITS[split], "checkpoint": policy.step_dir, "checkpoint_step": policy.step,
+        "task": task, "split": SPLITS[split], "checkpoint": policy.step_dir, "checkpoint_step": policy.step,
         "seed": seed, "n_slices": n, "wall_s": wall, "average_offset": stats,
         "action_scale": None if policy.action_scale is None else policy.action_scale.tolist(),
         "slices": {
@@ -882,10 +882,8 @@ def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, 
         result["slices"]["policy_height_std_um"] = pol["height_std_um"].tolist()
         result["height_std_um"] = paired_improvement(base["height_std_um"], pol["height_std_um"])
     if png:
-        p_one = stats["p_one_sided"]
         plot_improvement(improvement, png, labels=[str(i) for i in idx],
-                         title=f"{task} {_SPLITS[split]}: baseline - PPO, mean {stats['mean_improvement']:+.4f} mm"
-                         + (f", one-sided p {p_one:.3g}" if math.isfinite(p_one) else ""))
+                         title=summary_title(f"{task} {SPLITS[split]}: baseline - PPO", stats))
         result["png"] = png
     return result
 
@@ -975,7 +973,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     e = sub.add_parser("eval", help="held-out evaluation against the path-planner baseline")
     e.add_argument("--checkpoint", required=True, help="run dir, checkpoints dir or a checkpoint step dir")
-    e.add_argument("--split", default="heldout", choices=sorted(_SPLITS))
+    e.add_argument("--split", default="heldout", choices=sorted(SPLITS))
     e.add_argument("--task", help="task id (default: the run's)")
     e.add_argument("--slices", type=int, help="evaluate only the first N slices of the split")
     e.add_argument("--seed", type=int, default=0, help="seed of the flow-noise draws")

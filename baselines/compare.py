@@ -13,7 +13,6 @@ the average offset (reference minus policy, mm) and the paired t-test, as in
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from typing import Any
@@ -22,7 +21,6 @@ import numpy as np
 
 from baselines.controllers import POLICY_HELP, parse_policy
 
-_SPLITS = {"heldout": "held_out", "held_out": "held_out", "held-out": "held_out", "train": "train", "all": "all"}
 
 
 def compare(task: str, policy: str, reference: str = "baseline", split: str = "held_out", max_slices: int | None = None,
@@ -30,15 +28,15 @@ def compare(task: str, policy: str, reference: str = "baseline", split: str = "h
     """Paired comparison of `policy` against `reference` on `split` of `task` (see module doc)."""
     import jax
 
-    from baselines.brax_ppo import make_env, paired_policy
-    from baselines.evaluation_stats import paired_improvement, plot_improvement
+    from baselines.brax_ppo import SPLITS, make_env, paired_policy
+    from baselines.evaluation_stats import paired_improvement, plot_improvement, summary_title
     from diwbench.evaluate import print_slices, progress_bar
 
-    if split not in _SPLITS:
-        raise ValueError(f"split must be one of {sorted(_SPLITS)}, got {split!r}")
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
     if max_slices is not None and max_slices < 1:
         raise ValueError(f"max_slices must be >= 1, got {max_slices}")
-    env = env if env is not None else make_env(task, split=_SPLITS[split])
+    env = env if env is not None else make_env(task, split=SPLITS[split])
     ref_fn, ref_info = parse_policy(reference, env)
     pol_fn, pol_info = parse_policy(policy, env)
     n = int(env.n_slices) if max_slices is None else min(int(env.n_slices), max_slices)
@@ -46,7 +44,7 @@ def compare(task: str, policy: str, reference: str = "baseline", split: str = "h
     from rich.console import Console
 
     console = console or Console(stderr=True)
-    console.print(f"[bold]compare[/bold] {task} {_SPLITS[split]}: {n} slices x ({reference}, {policy}) in one batch of {2 * n}")
+    console.print(f"[bold]compare[/bold] {task} {SPLITS[split]}: {n} slices x ({reference}, {policy}) in one batch of {2 * n}")
     t0 = time.perf_counter()
     with progress_bar(console, int(env.episode_limit), 2 * n, enabled=progress) as on_chunk:
         res = print_slices(env, paired_policy(ref_fn, pol_fn, n), np.concatenate([idx, idx]), jax.random.PRNGKey(seed),
@@ -57,7 +55,7 @@ def compare(task: str, policy: str, reference: str = "baseline", split: str = "h
     stats = paired_improvement(ref["average_offset_mm"], pol["average_offset_mm"])
     improvement = ref["average_offset_mm"] - pol["average_offset_mm"]
     out: dict[str, Any] = {
-        "task": task, "split": _SPLITS[split], "seed": seed, "n_slices": n, "wall_s": wall,
+        "task": task, "split": SPLITS[split], "seed": seed, "n_slices": n, "wall_s": wall,
         "reference": {"name": reference, **ref_info}, "policy": {"name": policy, **pol_info},
         "device": jax.devices()[0].platform, "average_offset": stats,
         "slices": {"slice_index": idx.tolist(), "improvement_mm": improvement.tolist(),
@@ -67,10 +65,8 @@ def compare(task: str, policy: str, reference: str = "baseline", split: str = "h
     if env.task == "infill":
         out["height_std_um"] = paired_improvement(ref["height_std_um"], pol["height_std_um"])
     if png:
-        p_one = stats["p_one_sided"]
         plot_improvement(improvement, png, labels=[str(i) for i in idx],
-                         title=f"{task} {_SPLITS[split]}: {reference} - {policy}, mean {stats['mean_improvement']:+.4f} mm"
-                         + (f", one-sided p {p_one:.3g}" if math.isfinite(p_one) else ""))
+                         title=summary_title(f"{task} {SPLITS[split]}: {reference} - {policy}", stats))
         out["png"] = png
     return out
 

@@ -73,6 +73,13 @@ def json_safe(obj: Any) -> Any:
     return obj
 
 
+def summary_title(prefix: str, stats: dict[str, Any]) -> str:
+    """A plot title: `prefix`, the mean improvement (mm) and, where defined, the one-sided p."""
+    p_one = stats["p_one_sided"]
+    return (f"{prefix}, mean {stats['mean_improvement']:+.4f} mm"
+            + (f", one-sided p {p_one:.3g}" if math.isfinite(p_one) else ""))
+
+
 def plot_improvement(improvement_mm: Sequence[float], path: str, title: str = "", labels: Sequence[str] | None = None) -> None:
     """Bar chart of the per-slice improvement (mm), one bar per slice sorted descending, as
     in the paper's figure: bars above zero are slices the controller printed better. PNG."""
