@@ -19,13 +19,17 @@ from typing import Any
 
 import numpy as np
 
+from baselines.brax_ppo import _env_override
 from baselines.controllers import POLICY_HELP, parse_policy
 
 
 
 def compare(task: str, policy: str, reference: str = "baseline", split: str = "held_out", max_slices: int | None = None,
-            seed: int = 0, png: str | None = None, console=None, progress: bool = True, env=None) -> dict[str, Any]:
-    """Paired comparison of `policy` against `reference` on `split` of `task` (see module doc)."""
+            seed: int = 0, png: str | None = None, console=None, progress: bool = True, env=None,
+            env_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Paired comparison of `policy` against `reference` on `split` of `task` (see module doc).
+    env_overrides go to `diwbench.make` (a checkpoint trained with `--env` overrides needs the
+    same ones here; `brax_ppo eval` reads them from the run)."""
     import jax
 
     from baselines.brax_ppo import SPLITS, make_env, paired_policy
@@ -36,7 +40,7 @@ def compare(task: str, policy: str, reference: str = "baseline", split: str = "h
         raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
     if max_slices is not None and max_slices < 1:
         raise ValueError(f"max_slices must be >= 1, got {max_slices}")
-    env = env if env is not None else make_env(task, split=SPLITS[split])
+    env = env if env is not None else make_env(task, split=SPLITS[split], **(env_overrides or {}))
     ref_fn, ref_info = parse_policy(reference, env)
     pol_fn, pol_info = parse_policy(policy, env)
     n = int(env.n_slices) if max_slices is None else min(int(env.n_slices), max_slices)
@@ -55,7 +59,7 @@ def compare(task: str, policy: str, reference: str = "baseline", split: str = "h
     stats = paired_improvement(ref["average_offset_mm"], pol["average_offset_mm"])
     improvement = ref["average_offset_mm"] - pol["average_offset_mm"]
     out: dict[str, Any] = {
-        "task": task, "split": SPLITS[split], "seed": seed, "n_slices": n, "wall_s": wall,
+        "task": task, "split": SPLITS[split], "env_overrides": dict(env_overrides or {}), "seed": seed, "n_slices": n, "wall_s": wall,
         "reference": {"name": reference, **ref_info}, "policy": {"name": policy, **pol_info},
         "device": jax.devices()[0].platform, "average_offset": stats,
         "slices": {"slice_index": idx.tolist(), "improvement_mm": improvement.tolist(),
@@ -81,6 +85,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the flow-noise draws (default 0)")
     p.add_argument("--json", nargs="?", const="-", metavar="FILE", help="write the result as JSON to FILE (no FILE: stdout)")
     p.add_argument("--png", metavar="OUT", help="bar chart of the improvement per slice")
+    p.add_argument("--env", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
+                   help="an override for diwbench.make (JSON value), repeatable")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -97,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     console = Console(stderr=True)
     try:
         out = compare(args.task, args.policy, args.reference, args.split, args.slices, args.seed, args.png,
-                      console=console, progress=not args.no_progress)
+                      console=console, progress=not args.no_progress, env_overrides=dict(args.env))
     except (ValueError, KeyError) as err:
         console.print(f"[red]baselines.compare: {err}[/red]")
         return 2

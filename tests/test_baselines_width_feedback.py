@@ -78,10 +78,11 @@ def test_compare_pairs_the_noise_draws(tmp_path):
     out = tmp_path / "cmp.json"
     rc = compare_main(["--task", "Outline-Tiny-Noisy-v0", "--split", "all", "--slices", "2",
                        "--policy", "width-feedback:0", "--json", str(out), "--png", str(tmp_path / "cmp.png"),
-                       "--no-progress"])
+                       "--env", "episode_limit=10", "--no-progress"])
     assert rc == 0
     r = json.loads(out.read_text())
     assert r["n_slices"] == 2 and r["policy"]["gain"] == 0.0 and r["reference"]["policy"] == "baseline"
+    assert r["env_overrides"] == {"episode_limit": 10} and r["slices"]["policy_steps"] == [10, 10]  # cut short
     assert r["slices"]["improvement_mm"] == [0.0, 0.0]
     assert all(x > 0 for x in r["slices"]["reference_average_offset_mm"])
     assert (tmp_path / "cmp.png").stat().st_size > 5_000
