@@ -811,6 +811,34 @@ def paired_policy(baseline_fn: Callable, policy_fn: Callable, n: int) -> Callabl
     return both
 
 
+def print_paired(env, first_fn: Callable, second_fn: Callable, max_slices: int | None, seed: int, console,
+                 progress: bool, label: str) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], float]:
+    """Print the first `max_slices` slices of `env` (all if None) with both controllers in one
+    batch of 2n envs (`paired_policy`): each slice's two prints share their reset key,
+    fold_in(PRNGKey(seed), slice), and so their flow noise. Returns the per-slice results of
+    each (`print_slices`' arrays, first n rows and last n rows) and the wall time (s); `label`
+    names the pair in the line printed on `console`, with a progress bar if `progress`."""
+    import jax
+
+    from diwbench.evaluate import print_slices, progress_bar
+
+    n = int(env.n_slices)
+    if max_slices is not None:
+        if max_slices < 1:
+            raise ValueError(f"max_slices must be >= 1, got {max_slices}")
+        n = min(n, max_slices)
+    idx = np.arange(n)
+    console.print(f"{label}: {n} slices in one batch of {2 * n}")
+    t0 = time.perf_counter()
+    with progress_bar(console, int(env.episode_limit), 2 * n, enabled=progress) as on_chunk:
+        res = print_slices(env, paired_policy(first_fn, second_fn, n), np.concatenate([idx, idx]),
+                           jax.random.PRNGKey(seed), on_chunk=on_chunk)
+    wall = time.perf_counter() - t0
+    first = {k: np.asarray(v)[:n] for k, v in res.items() if np.ndim(v) >= 1}
+    second = {k: np.asarray(v)[n:] for k, v in res.items() if np.ndim(v) >= 1}
+    return first, second, wall
+
+
 def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, max_slices: int | None = None,
              seed: int = 0, png: str | None = None, env=None, baseline_fn: Callable | None = None,
              console=None, progress: bool = True, action_scale: Sequence[float] | None = None) -> dict[str, Any]:
@@ -821,10 +849,7 @@ def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, 
     with it the flow-noise draws; one compilation serves both. env, baseline_fn: overrides;
     progress: a progress bar of control steps and finished prints (on `console`); action_scale:
     evaluate with this per-channel scale instead of the run's (`load_policy`)."""
-    import jax
-
     from baselines.evaluation_stats import paired_improvement, plot_improvement, summary_title
-    from diwbench.evaluate import print_slices, progress_bar
 
     if split not in SPLITS:
         raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
@@ -841,25 +866,13 @@ def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, 
         from baselines.path_planner import make_policy
 
         baseline_fn = make_policy(env)
-    n = int(env.n_slices)
-    if max_slices is not None:
-        if max_slices < 1:
-            raise ValueError(f"max_slices must be >= 1, got {max_slices}")
-        n = min(n, max_slices)
-    idx = np.arange(n)
-    key = jax.random.PRNGKey(seed)
     from rich.console import Console
 
     console = console or Console(stderr=True)
-    console.print(f"[bold]eval[/bold] {task} {SPLITS[split]}: {n} slices x (baseline, PPO step {policy.step:,}) "
-                  f"in one batch of {2 * n}")
-    t0 = time.perf_counter()
-    with progress_bar(console, int(env.episode_limit), 2 * n, enabled=progress) as on_chunk:
-        res = print_slices(env, paired_policy(baseline_fn, policy.batched, n), np.concatenate([idx, idx]), key,
-                           on_chunk=on_chunk)
-    wall = time.perf_counter() - t0
-    base = {k: np.asarray(v)[:n] for k, v in res.items() if np.ndim(v) >= 1}
-    pol = {k: np.asarray(v)[n:] for k, v in res.items() if np.ndim(v) >= 1}
+    base, pol, wall = print_paired(env, baseline_fn, policy.batched, max_slices, seed, console, progress,
+                                   f"[bold]eval[/bold] {task} {SPLITS[split]}: baseline, PPO step {policy.step:,}")
+    n = len(base["average_offset_mm"])
+    idx = np.arange(n)
     improvement = base["average_offset_mm"] - pol["average_offset_mm"]
     stats = paired_improvement(base["average_offset_mm"], pol["average_offset_mm"])
     result: dict[str, Any] = {

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from typing import Any
 
 import numpy as np
@@ -32,30 +31,23 @@ def compare(task: str, policy: str, reference: str = "baseline", split: str = "h
     same ones here; `brax_ppo eval` reads them from the run)."""
     import jax
 
-    from baselines.brax_ppo import SPLITS, make_env, paired_policy
+    from baselines.brax_ppo import SPLITS, make_env, print_paired
     from baselines.evaluation_stats import paired_improvement, plot_improvement, summary_title
-    from diwbench.evaluate import print_slices, progress_bar
 
     if split not in SPLITS:
         raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
-    if max_slices is not None and max_slices < 1:
+    if max_slices is not None and max_slices < 1:  # before building the env
         raise ValueError(f"max_slices must be >= 1, got {max_slices}")
     env = env if env is not None else make_env(task, split=SPLITS[split], **(env_overrides or {}))
     ref_fn, ref_info = parse_policy(reference, env)
     pol_fn, pol_info = parse_policy(policy, env)
-    n = int(env.n_slices) if max_slices is None else min(int(env.n_slices), max_slices)
-    idx = np.arange(n)
     from rich.console import Console
 
     console = console or Console(stderr=True)
-    console.print(f"[bold]compare[/bold] {task} {SPLITS[split]}: {n} slices x ({reference}, {policy}) in one batch of {2 * n}")
-    t0 = time.perf_counter()
-    with progress_bar(console, int(env.episode_limit), 2 * n, enabled=progress) as on_chunk:
-        res = print_slices(env, paired_policy(ref_fn, pol_fn, n), np.concatenate([idx, idx]), jax.random.PRNGKey(seed),
-                           on_chunk=on_chunk)
-    wall = time.perf_counter() - t0
-    ref = {k: np.asarray(v)[:n] for k, v in res.items() if np.ndim(v) >= 1}
-    pol = {k: np.asarray(v)[n:] for k, v in res.items() if np.ndim(v) >= 1}
+    ref, pol, wall = print_paired(env, ref_fn, pol_fn, max_slices, seed, console, progress,
+                                  f"[bold]compare[/bold] {task} {SPLITS[split]}: {reference}, {policy}")
+    n = len(ref["average_offset_mm"])
+    idx = np.arange(n)
     stats = paired_improvement(ref["average_offset_mm"], pol["average_offset_mm"])
     improvement = ref["average_offset_mm"] - pol["average_offset_mm"]
     out: dict[str, Any] = {

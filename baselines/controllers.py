@@ -43,7 +43,9 @@ def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
 
         from baselines.brax_ppo import load_policy
 
-        single = load_policy(text)
-        return (lambda obs, key=None: jax.vmap(single)(obs)), {"policy": "checkpoint", "checkpoint": os.path.abspath(text)}
+        policy = load_policy(text)  # deterministic: the key does not change its actions
+        key0 = jax.random.PRNGKey(0)
+        return ((lambda obs, key=None: policy.batched(obs, key0 if key is None else key)),
+                {"policy": "checkpoint", "checkpoint": os.path.abspath(text)})
     raise ValueError(f"policy {text!r}: expected baseline, constant:SPEED,OFFSET, width-feedback[:GAIN] or an "
                      "existing checkpoint directory")
