@@ -426,10 +426,9 @@ def load_policy(checkpoint: str, deterministic: bool = True, action_scale: Seque
     center = (run or {}).get("action_center_value")  # absent: a run from before residual policies
     scale = (run or {}).get("action_scale_value")  # absent: a run from before action scales (all 1)
     if action_scale is not None:
-        k = np.asarray(action_scale, np.float64)
-        if k.shape != (2,) or not np.all(np.isfinite(k)) or np.any(k < 0) or np.any(k > 1):
-            raise ValueError(f"action_scale must be 2 values in [0, 1] (speed, offset), got {list(action_scale)}")
-        scale = k.tolist()
+        from diwbench.envs.wrappers import checked_action_scale
+
+        scale = checked_action_scale(action_scale, 2, "action_scale").tolist()
     return Policy(infer, step_dir, step, obs_size, deterministic, action_center=center, action_scale=scale)
 
 

@@ -29,13 +29,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from baselines import calibration
-from diwbench.envs.observation import PIXELS_KEY, mask_bounds, view_offsets_mm
+from baselines.path_planner import speed_action
+from diwbench.envs.observation import MASK_FRACTION, PIXELS_KEY, VIEW_MM, mask_bounds, view_offsets_mm
+from diwbench.envs.observation import VIEW_PIXELS as PIXELS
 from diwbench.envs.print_env import MAX_SPEED_MM_S, MIN_SPEED_MM_S
 
-VIEW_MM = 3.5
-"""Side of the environments' in-situ view, mm (84 px)."""
-PIXELS = 84
-MASK_FRACTION = 1.0 / 7.0
 DEFAULT_GAIN = 0.5
 
 
@@ -85,7 +83,7 @@ def feedback_policy(speed_mm_s: float, planned_width_mm: float, gain: float = DE
             raise ValueError(f"obs[{PIXELS_KEY!r}] must end in ({PIXELS}, {PIXELS}, 3), got {pixels.shape}")
         ratio = jnp.clip(observed_width_mm(pixels, mask) / planned_width_mm, 0.25, 4.0)
         v = jnp.clip(speed_mm_s * ratio ** gain, MIN_SPEED_MM_S, MAX_SPEED_MM_S)
-        a0 = 2.0 * (v - MIN_SPEED_MM_S) / (MAX_SPEED_MM_S - MIN_SPEED_MM_S) - 1.0
+        a0 = speed_action(v)
         return jnp.stack([a0, jnp.zeros_like(a0)], axis=-1).astype(jnp.float32)
 
     return policy

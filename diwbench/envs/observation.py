@@ -40,6 +40,15 @@ DEFAULT_HEIGHT_SCALE_MM = 1.0
 CHANNELS = ("height", "target", "path")
 """Channel order of the view's last axis."""
 
+VIEW_MM = 3.5
+"""Side of the environments' in-situ view, mm."""
+
+VIEW_PIXELS = 84
+"""Pixels per side of the view."""
+
+MASK_FRACTION = 1.0 / 7.0
+"""Side of the masked central square (the nozzle) as a fraction of the view's side."""
+
 
 def _positive_number(name: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
@@ -101,9 +110,9 @@ def insitu_view(
     heading_rad: jax.Array,
     *,
     bed_size_mm: float,
-    view_mm: float = 3.5,
-    pixels: int = 84,
-    mask_fraction: float = 1.0 / 7.0,
+    view_mm: float = VIEW_MM,
+    pixels: int = VIEW_PIXELS,
+    mask_fraction: float = MASK_FRACTION,
     height_threshold_mm: float | jax.Array | None = None,
     height_scale_mm: float = DEFAULT_HEIGHT_SCALE_MM,
 ) -> jax.Array:

@@ -106,15 +106,21 @@ class ResidualActionWrapper(Wrapper):
         if c.shape != (env.action_size,) or not np.all(np.isfinite(c)) or np.any(np.abs(c) > 1.0):
             raise ValueError(f"center must be {env.action_size} finite values in [-1, 1] (the env's action "
                              f"box), got {np.asarray(center).tolist()}")
-        k = np.ones(env.action_size, np.float32) if scale is None else np.asarray(scale, np.float32)
-        if k.shape != (env.action_size,) or not np.all(np.isfinite(k)) or np.any(k < 0.0) or np.any(k > 1.0):
-            raise ValueError(f"scale must be {env.action_size} values in [0, 1] (one per action channel), "
-                             f"got {np.asarray(scale).tolist()}")
         self.center = c
-        self.scale = k
+        self.scale = np.ones(env.action_size, np.float32) if scale is None else checked_action_scale(scale, env.action_size)
 
     def step(self, state: State, action: jax.Array) -> State:
         return self.env.step(state, residual_action(action, self.center, self.scale))
+
+
+def checked_action_scale(scale, n: int, name: str = "scale") -> np.ndarray:
+    """`scale` as (n,) float32 if it is n finite values in [0, 1] (one per action channel);
+    ValueError naming `name` otherwise."""
+    k = np.asarray(scale, np.float32)
+    if k.shape != (n,) or not np.all(np.isfinite(k)) or np.any(k < 0.0) or np.any(k > 1.0):
+        raise ValueError(f"{name} must be {n} values in [0, 1] (one per action channel: speed, offset), "
+                         f"got {np.asarray(scale).tolist()}")
+    return k
 
 
 def residual_action(action: jax.Array, center, scale=1.0) -> jax.Array:
