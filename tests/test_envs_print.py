@@ -204,6 +204,34 @@ def test_unknown_task_and_bad_overrides_give_clear_errors():
         env().reset_to(jax.random.PRNGKey(0), 99)
 
 
+def test_deposit_view_shows_coverage_or_height_and_rejects_other_names():
+    from diwbench.sim import heightfield as hf
+
+    coverage_env, height_env = env(), diwbench.make(TASK, deposit_view="height")
+    assert (coverage_env.deposit_view, height_env.deposit_view) == ("coverage", "height")
+    assert diwbench.make("Infill-Tiny-v0").deposit_view == "height"  # "auto" for infill
+    reset, _ = jit_fns()
+    ps = reset(jax.random.PRNGKey(0), 0).pipeline_state
+    route = route_lib.take(coverage_env.routes, 0)
+    cfg = coverage_env.sim.config
+    nozzle = np.asarray(ps.sim.nozzle_pos[:2])
+    # a low mound 0.5 mm to the nozzle's side (outside the masked centre)
+    pts = nozzle[None] + np.array([[0.0, 0.5]])
+    sim = ps.sim.replace(heightfield=hf.splat(ps.sim.heightfield, jnp.asarray(pts, jnp.float32), jnp.full(1, 2.0), cfg))
+    ps = ps.replace(sim=sim)
+
+    def deposit_channel(e):
+        return np.asarray(e._observation(ps, route, e.sim.deposit(ps.sim), e._target(route))[PIXELS_KEY])[..., 0]
+
+    covered, height = deposit_channel(coverage_env), deposit_channel(height_env)
+    assert set(np.unique(covered)) <= {0.0, 1.0} and covered.max() == 1.0
+    graded = height[(height > 0.0) & (height < 1.0)]
+    assert graded.size > 10  # heights between 0 and 0.5 mm show as grey levels
+    assert height.max() <= 1.0 and np.all(height[covered == 1.0] > 0.02 / 0.5 - 1e-3)
+    with pytest.raises(ValueError, match="deposit_view must be one of"):
+        diwbench.make(TASK, deposit_view="heights")
+
+
 def test_every_task_is_registered_with_brax():
     import brax.envs
 

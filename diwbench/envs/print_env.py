@@ -53,6 +53,8 @@ STEP_MM = 0.315
 MIN_SPEED_MM_S = 0.2
 MAX_SPEED_MM_S = 2.0
 MAX_OFFSET_MM = 0.315
+DEPOSIT_VIEWS = ("auto", "coverage", "height")
+"""Choices of the view's deposit channel (PrintEnv's `deposit_view`)."""
 
 
 @struct.dataclass
@@ -100,6 +102,10 @@ class PrintEnv(Env):
       noise: flow-noise amplitude (0 = off, 1 = as measured; the shipped Burg AR(3) fit).
       travel_substeps, final_settle_s: see the module docstring.
       coverage_threshold_mm: a bed pixel counts as covered above this height.
+      deposit_view: the view's deposit channel, "coverage" (height > coverage_threshold_mm, 0/1),
+        "height" (height / height_scale_mm clipped to [0, 1]) or "auto" (the default: coverage
+        for the outline task, height for infill).
+      height_scale_mm: height (mm) shown as 1.0 in the "height" deposit view.
       std_weight: infill only, weight (mm^2 per mm) of the height-std term of the score.
       episode_limit: step limit suggested to training wrappers (`episode_length`).
     """
@@ -123,6 +129,7 @@ class PrintEnv(Env):
         final_settle_s: float = 2.0,
         coverage_threshold_mm: float = WIDTH_THRESHOLD_MM,
         height_scale_mm: float = 0.5,
+        deposit_view: str = "auto",
         std_weight: float = 100.0,
         episode_limit: int = 1000,
         task_id: str = "",
@@ -143,6 +150,11 @@ class PrintEnv(Env):
         self.final_settle_s = _number("final_settle_s", final_settle_s, 0.0, 600.0, "s")
         self.coverage_threshold_mm = _number("coverage_threshold_mm", coverage_threshold_mm, 1e-4, 1.0, "mm")
         self.height_scale_mm = _number("height_scale_mm", height_scale_mm, 1e-3, 10.0, "mm")
+        if deposit_view not in DEPOSIT_VIEWS:
+            raise ValueError(f"deposit_view must be one of {list(DEPOSIT_VIEWS)}, got {deposit_view!r}")
+        if deposit_view == "auto":
+            deposit_view = "coverage" if self.task == "outline" else "height"
+        self.deposit_view = deposit_view
         self.std_weight = _number("std_weight", std_weight, 0.0, 1e6, "mm^2/mm")
         self.episode_limit = _integer("episode_limit", episode_limit, 1, 1_000_000)
         if slices is None:
@@ -308,7 +320,7 @@ class PrintEnv(Env):
 
     def _observation(self, ps: PrintState, route, deposit, T):
         heading = route_lib.heading_at(route, ps.s)
-        threshold = self.coverage_threshold_mm if self.task == "outline" else None
+        threshold = self.coverage_threshold_mm if self.deposit_view == "coverage" else None
         return pixels_observation(
             deposit, T, route.path.astype(jnp.float32), ps.sim.nozzle_pos[:2],
             heading, bed_size_mm=self.sim.config.bed_size_mm, height_threshold_mm=threshold,
@@ -334,6 +346,7 @@ class PrintEnv(Env):
             "pool_size": cfg.pool_size, "bed_size_mm": cfg.bed_size_mm, "bed_cells": cfg.bed_cells,
             "substeps": cfg.substeps, "travel_substeps": self.travel_substeps,
             "final_settle_s": self.final_settle_s, "episode_limit": self.episode_limit,
+            "deposit_view": self.deposit_view,
         }
 
 
