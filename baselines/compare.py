@@ -27,8 +27,9 @@ def compare(task: str, policy: str, reference: str = "baseline", split: str = "h
             seed: int = 0, png: str | None = None, console=None, progress: bool = True, env=None,
             env_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """Paired comparison of `policy` against `reference` on `split` of `task` (see module doc).
-    env_overrides go to `diwbench.make` (a checkpoint trained with `--env` overrides needs the
-    same ones here; `brax_ppo eval` reads them from the run)."""
+    env_overrides go to `diwbench.make`; None (the default): those a checkpoint among the two was
+    trained with (`--env`, from its config.json, as `brax_ppo eval` does; ValueError if two
+    checkpoints differ)."""
     import jax
 
     from baselines.brax_ppo import SPLITS, make_env, print_paired
@@ -38,7 +39,9 @@ def compare(task: str, policy: str, reference: str = "baseline", split: str = "h
         raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
     if max_slices is not None and max_slices < 1:  # before building the env
         raise ValueError(f"max_slices must be >= 1, got {max_slices}")
-    env = env if env is not None else make_env(task, split=SPLITS[split], **(env_overrides or {}))
+    if env_overrides is None:
+        env_overrides = checkpoint_overrides([reference, policy])
+    env = env if env is not None else make_env(task, split=SPLITS[split], **env_overrides)
     ref_fn, ref_info = parse_policy(reference, env)
     pol_fn, pol_info = parse_policy(policy, env)
     from rich.console import Console
@@ -67,6 +70,25 @@ def compare(task: str, policy: str, reference: str = "baseline", split: str = "h
     return out
 
 
+def checkpoint_overrides(policies: list[str]) -> dict[str, Any]:
+    """The `diwbench.make` overrides (less the split) that the checkpoints among `policies` were
+    trained with; {} for none; ValueError naming both if two checkpoints differ."""
+    import os
+
+    from baselines.brax_ppo import find_run_config
+
+    found: dict[str, dict[str, Any]] = {}
+    for text in policies:
+        if os.path.isdir(text):
+            run = find_run_config(text) or {}
+            over = dict((run.get("hyperparameters") or {}).get("env_overrides") or {})
+            over.pop("split", None)
+            found[text] = over
+    if len({repr(sorted(o.items())) for o in found.values()}) > 1:
+        raise ValueError(f"the checkpoints were trained with different env overrides: {found}; pass --env")
+    return next(iter(found.values()), {})
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m baselines.compare", description=__doc__.splitlines()[0])
     p.add_argument("--task", required=True, help="task id (`diwbench tasks` lists them)")
@@ -77,8 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the flow-noise draws (default 0)")
     p.add_argument("--json", nargs="?", const="-", metavar="FILE", help="write the result as JSON to FILE (no FILE: stdout)")
     p.add_argument("--png", metavar="OUT", help="bar chart of the improvement per slice")
-    p.add_argument("--env", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
-                   help="an override for diwbench.make (JSON value), repeatable")
+    p.add_argument("--env", type=_env_override, action="append", default=None, metavar="KEY=VALUE",
+                   help="an override for diwbench.make (JSON value), repeatable (default: a checkpoint's own)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -95,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     console = Console(stderr=True)
     try:
         out = compare(args.task, args.policy, args.reference, args.split, args.slices, args.seed, args.png,
-                      console=console, progress=not args.no_progress, env_overrides=dict(args.env))
+                      console=console, progress=not args.no_progress, env_overrides=None if args.env is None else dict(args.env))
     except (ValueError, KeyError) as err:
         console.print(f"[red]baselines.compare: {err}[/red]")
         return 2

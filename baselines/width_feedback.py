@@ -14,8 +14,10 @@ means more flow than planned, so the nozzle speeds up; a narrower one slows it d
 width grows about as (flow / speed) ** 0.48 in the simulator (baselines/calibration.json), so
 gain 0.5 cancels about a third of a slow flow deviation; larger gains overshoot, since the
 window sees beads laid at the speeds this law set. The gain was chosen on the train split
-(docs/results.md). Outline tasks only: their height channel is coverage (0/1); in the infill
-views the neighbouring lines fill the band.
+(docs/results.md). Outline tasks only (in the infill views the neighbouring lines fill the
+band); with the outline's default coverage view (0/1) the channel is used as it is, with a
+`deposit_view="height"` view it is thresholded at the env's coverage height first, which gives
+the same coverage (both views threshold after sampling).
 
 No library offers a controller of our observation; it is a few lines of JAX on the view.
 """
@@ -57,18 +59,23 @@ def window_mask(window_mm: float = 0.5, band_mm: float = 0.5) -> np.ndarray:
     return inside.astype(np.float32)
 
 
-def observed_width_mm(pixels: jnp.ndarray, mask: np.ndarray) -> jnp.ndarray:
+def observed_width_mm(pixels: jnp.ndarray, mask: np.ndarray, coverage_level: float | None = None) -> jnp.ndarray:
     """Bead width (mm) in the window: covered pixels / window columns x pixel size.
 
-    pixels: (..., 84, 84, 3) views (channel 0 = coverage); returns shape (...)."""
+    pixels: (..., 84, 84, 3) views; channel 0 is coverage (0/1), or, with `coverage_level`,
+    a height view whose values above coverage_level count as covered. Returns shape (...)."""
     cols = float(np.count_nonzero(mask.any(axis=0)))
-    covered = jnp.sum(pixels[..., 0] * jnp.asarray(mask), axis=(-2, -1))
+    deposit = pixels[..., 0]
+    if coverage_level is not None:
+        deposit = (deposit > coverage_level).astype(jnp.float32)
+    covered = jnp.sum(deposit * jnp.asarray(mask), axis=(-2, -1))
     return covered / cols * (VIEW_MM / PIXELS)
 
 
 def feedback_policy(speed_mm_s: float, planned_width_mm: float, gain: float = DEFAULT_GAIN,
-                    window_mm: float = 0.5, band_mm: float = 0.5) -> Callable:
-    """policy_fn(obs, key) -> (..., 2) actions of the width-feedback law around `speed_mm_s`."""
+                    window_mm: float = 0.5, band_mm: float = 0.5, coverage_level: float | None = None) -> Callable:
+    """policy_fn(obs, key) -> (..., 2) actions of the width-feedback law around `speed_mm_s`;
+    `coverage_level`: see `observed_width_mm` (None for a coverage view)."""
     if not MIN_SPEED_MM_S <= float(speed_mm_s) <= MAX_SPEED_MM_S:
         raise ValueError(f"speed_mm_s must be in [{MIN_SPEED_MM_S}, {MAX_SPEED_MM_S}] mm/s, got {speed_mm_s}")
     if not float(planned_width_mm) > 0:
@@ -81,7 +88,7 @@ def feedback_policy(speed_mm_s: float, planned_width_mm: float, gain: float = DE
         pixels = obs[PIXELS_KEY] if isinstance(obs, dict) else obs
         if pixels.shape[-3:] != (PIXELS, PIXELS, 3):
             raise ValueError(f"obs[{PIXELS_KEY!r}] must end in ({PIXELS}, {PIXELS}, 3), got {pixels.shape}")
-        ratio = jnp.clip(observed_width_mm(pixels, mask) / planned_width_mm, 0.25, 4.0)
+        ratio = jnp.clip(observed_width_mm(pixels, mask, coverage_level) / planned_width_mm, 0.25, 4.0)
         v = jnp.clip(speed_mm_s * ratio ** gain, MIN_SPEED_MM_S, MAX_SPEED_MM_S)
         a0 = speed_action(v)
         return jnp.stack([a0, jnp.zeros_like(a0)], axis=-1).astype(jnp.float32)
@@ -94,4 +101,6 @@ def make_policy(env, gain: float = DEFAULT_GAIN, calibration_file=None) -> Calla
     if getattr(env, "task", None) != "outline":
         raise ValueError(f"the width-feedback controller needs an outline task (coverage view), "
                          f"got task {getattr(env, 'task', None)!r}")
-    return feedback_policy(calibration.speed_for(env, calibration_file), env.bead_width_mm, gain)
+    level = env.coverage_threshold_mm / env.height_scale_mm if env.deposit_view == "height" else None
+    return feedback_policy(calibration.speed_for(env, calibration_file), env.bead_width_mm, gain,
+                           coverage_level=level)

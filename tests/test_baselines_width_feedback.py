@@ -92,3 +92,32 @@ def test_compare_bad_input_is_one_line_error(capsys):
     assert compare_main(["--task", "Outline-Tiny-v0", "--policy", "nope", "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "existing checkpoint directory" in " ".join(err.split()) and "Traceback" not in err
+
+
+def test_a_height_view_thresholded_at_the_coverage_level_gives_the_coverage_width():
+    coverage = _view(14, 2)
+    height = coverage * 0.55 + 0.01  # bead 0.28 mm high, a 5 um film elsewhere (scale 0.5 mm)
+    mask = width_feedback.window_mask()
+    level = 0.02 / 0.5  # coverage threshold / height scale
+    np.testing.assert_allclose(np.asarray(width_feedback.observed_width_mm(height, mask, level)),
+                               np.asarray(width_feedback.observed_width_mm(coverage, mask)), rtol=1e-6)
+    # unthresholded, the grey levels would not count as rows
+    assert float(width_feedback.observed_width_mm(height, mask)[0]) != pytest.approx(14 * PX)
+
+
+def test_compare_takes_the_env_overrides_a_checkpoint_was_trained_with(tmp_path):
+    from baselines.compare import checkpoint_overrides
+
+    def run_dir(name, overrides):
+        d = tmp_path / name
+        (d / "checkpoints").mkdir(parents=True)
+        (d / "config.json").write_text(json.dumps({"hyperparameters": {"env_overrides": overrides}}))
+        return str(d)
+
+    a = run_dir("a", {"deposit_view": "height", "split": "train"})
+    b = run_dir("b", {"deposit_view": "coverage"})
+    assert checkpoint_overrides(["baseline", a]) == {"deposit_view": "height"}  # the split is the caller's
+    assert checkpoint_overrides([a, str(tmp_path / "a" / "checkpoints")]) == {"deposit_view": "height"}
+    assert checkpoint_overrides(["baseline", "width-feedback:0.5"]) == {}
+    with pytest.raises(ValueError, match="different env overrides"):
+        checkpoint_overrides([a, b])
