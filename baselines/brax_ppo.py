@@ -183,10 +183,12 @@ _LEGACY = {"policy_init_scale": None, "action_center": "zero", "action_mean_clip
 """The values of fields that runs written before them were trained with (read by from_json)."""
 
 
-def network_factory(cfg: PPOConfig) -> Callable:
+def network_factory(cfg: PPOConfig, state_key: str = "") -> Callable:
     """Brax's `make_ppo_networks_vision` with every architectural choice set explicitly (the
     factory's own defaults differ: SAME padding, global average pooling, swish MLP, 256x256).
     Activations and initialisers are given by registered name so checkpoints can name them.
+    `state_key`: an observation key of a vector (the env's `observe_action` "state") that both
+    networks concatenate to the flattened conv features before the dense layer; "" for none.
 
     Action distribution (`cfg.action_distribution`):
       "normal" (default): a Gaussian with a learned, state-independent std per action,
@@ -226,6 +228,8 @@ def network_factory(cfg: PPOConfig) -> Callable:
         cnn_max_pool=False,
         cnn_kernel_init_fn="lecun_normal",
         normalise_channels=False,
+        policy_obs_key=state_key,
+        value_obs_key=state_key,
         distribution_type=cfg.action_distribution,
         **({"noise_std_type": "log", "init_noise_std": float(cfg.init_action_std), "state_dependent_std": False,
             "mean_clip_scale": None if cfg.action_mean_clip is None else float(cfg.action_mean_clip)}
@@ -662,7 +666,9 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
         wrap_env_fn = default_wrap_env_fn()
     episode_length = int(env.episode_limit)
     obs_size = {k: list(v) for k, v in env.observation_size.items()}
-    factory = network_factory(cfg)
+    from diwbench.envs.observation import STATE_KEY
+
+    factory = network_factory(cfg, STATE_KEY if STATE_KEY in env.observation_size else "")
     segments = plan_segments(cfg)
     total = segments[-1]["start_step"] + segments[-1]["steps"]
     spu = cfg.steps_per_training_step / (cfg.num_minibatches * cfg.num_updates_per_batch)

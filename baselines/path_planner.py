@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 
 from baselines import calibration
-from diwbench.envs.print_env import MAX_OFFSET_MM, MAX_SPEED_MM_S, MIN_SPEED_MM_S
+from diwbench.envs.print_env import MAX_OFFSET_MM, MAX_SPEED_MM_S, MIN_SPEED_MM_S, speed_action  # noqa: F401 (re-exported)
 
 
 def action_for(speed_mm_s: float, offset_mm: float = 0.0) -> jnp.ndarray:
@@ -21,12 +21,6 @@ def action_for(speed_mm_s: float, offset_mm: float = 0.0) -> jnp.ndarray:
     if not -MAX_OFFSET_MM <= offset_mm <= MAX_OFFSET_MM:
         raise ValueError(f"offset must be in [-{MAX_OFFSET_MM}, {MAX_OFFSET_MM}] mm, got {offset_mm}")
     return jnp.array([speed_action(speed_mm_s), offset_mm / MAX_OFFSET_MM], jnp.float32)
-
-
-def speed_action(speed_mm_s):
-    """The speed channel's action in [-1, 1] for `speed_mm_s` (mm/s, any shape, traceable; not
-    checked: `action_for` checks a single command). The inverse of the env's action -> speed."""
-    return 2.0 * (speed_mm_s - MIN_SPEED_MM_S) / (MAX_SPEED_MM_S - MIN_SPEED_MM_S) - 1.0
 
 
 def constant_policy(speed_mm_s: float, offset_mm: float = 0.0) -> Callable:

@@ -209,6 +209,34 @@ def test_speed_only_run_never_moves_the_offset(tmp_path):
         brax_ppo.load_policy(out, action_scale=(1.0, 2.0))
 
 
+class FakeStateEnv(FakePixelEnv):
+    """FakePixelEnv whose target is shown only in a "state" vector (the pixels are blank)."""
+
+    @property
+    def observation_size(self):
+        return {"pixels/view": (self.size, self.size, 3), "state": (2,)}
+
+    def _obs(self, target):
+        return {"pixels/view": jnp.zeros((self.size, self.size, 3), jnp.float32), "state": target.astype(jnp.float32)}
+
+
+def test_a_state_vector_reaches_both_networks_and_the_loaded_policy(tmp_path):
+    """An env that observes a "state" vector (observe_action) gets networks that read it: the
+    loaded policy's action changes with the vector alone."""
+    cfg = PPOConfig(task="fake", num_timesteps=32, num_envs=4, unroll_length=4, batch_size=4, num_minibatches=2,
+                    num_updates_per_batch=1, conv_channels=(4,), conv_kernels=(4,), conv_strides=(4,),
+                    hidden_sizes=(8,), action_center="zero", anneal_segments=1, policy_init_scale=None)
+    out = str(tmp_path / "run")
+    brax_ppo.train(cfg, out, env=FakeStateEnv(), progress=False)
+    with open(os.path.join(out, "config.json")) as f:
+        assert json.load(f)["observation_size"] == {"pixels/view": [16, 16, 3], "state": [2]}
+    policy = brax_ppo.load_policy(out)
+    pixels = jnp.zeros((3, 16, 16, 3), jnp.float32)
+    state = jnp.array([[-0.9, 0.0], [0.0, 0.5], [0.9, -0.9]], jnp.float32)
+    a = np.asarray(policy.batched({"pixels/view": pixels, "state": state}, jax.random.PRNGKey(0)))
+    assert a.shape == (3, 2) and np.ptp(a[:, 0]) > 0 and np.ptp(a[:, 1]) > 0
+
+
 def test_path_planner_center_needs_a_calibration():
     with pytest.raises(ValueError, match="--action-center zero"):
         brax_ppo.action_center_for(PPOConfig(task="fake"), FakePixelEnv())

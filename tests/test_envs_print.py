@@ -232,6 +232,22 @@ def test_deposit_view_shows_coverage_or_height_and_rejects_other_names():
         diwbench.make(TASK, deposit_view="heights")
 
 
+def test_observe_action_adds_the_last_executed_action_to_the_observation():
+    from diwbench.envs.observation import STATE_KEY
+
+    e = diwbench.make(TASK, observe_action=True)
+    assert e.observation_size == {PIXELS_KEY: (84, 84, 3), STATE_KEY: (2,)}
+    assert STATE_KEY not in env().observation_size  # off by default
+    st = e.reset_to(jax.random.PRNGKey(0), 0)
+    np.testing.assert_allclose(np.asarray(st.obs[STATE_KEY]), np.asarray(path_planner.action_for(1.0)), atol=1e-6)
+    st = jax.jit(e.step)(st, jnp.array([0.3, 1.7]))  # executed as clipped: offset channel 1
+    assert st.obs[STATE_KEY].dtype == jnp.float32
+    np.testing.assert_allclose(np.asarray(st.obs[STATE_KEY]), [0.3, 1.0], atol=1e-6)
+    assert e.describe()["observe_action"] is True
+    with pytest.raises(ValueError, match="observe_action must be true or false"):
+        diwbench.make(TASK, observe_action="yes")
+
+
 def test_every_task_is_registered_with_brax():
     import brax.envs
 

@@ -12,7 +12,9 @@ One control step (distance-based discretisation, Piovarci et al. 2022):
   (lift, move, lower; no flow) to the start of the next run, in the last `travel_substeps` of
   its `substeps` substeps (the printing move gets the others).
   The step that ends the path lifts the nozzle and lets the deposit settle `final_settle_s`.
-Observation: {"pixels/view": (84, 84, 3)} in-situ view (diwbench.envs.observation).
+Observation: {"pixels/view": (84, 84, 3)} in-situ view (diwbench.envs.observation); with
+  `observe_action`, also {"state": (2,)}: the action the env executed last (clipped to
+  [-1, 1]; after a reset, the planned speed's action and offset 0).
 Reward: the change of the privileged whole-bed score (diwbench.envs.reward) of the deposit
   (heightfield + particles still moving) divided by one step's bead area (w * 0.315 mm^2), so
   one step of perfectly placed bead earns about 1.
@@ -40,7 +42,7 @@ from diwbench.data import SliceBatch, SliceConfig, load_slice_batch
 from diwbench.envs import metrics as metrics_lib
 from diwbench.envs import reward as reward_lib
 from diwbench.envs import route as route_lib
-from diwbench.envs.observation import PIXELS_KEY, pixels_observation
+from diwbench.envs.observation import PIXELS_KEY, STATE_KEY, pixels_observation
 from diwbench.sim import gantry
 from diwbench.sim.config import SimConfig, _check_int
 from diwbench.sim.materials import _check_range
@@ -64,7 +66,8 @@ class PrintState:
     sim: SimState of the deposition simulator. slice_index: int32 index into the env's slices.
     s: arc length (mm) reached along the route. offset: current sideways offset (mm).
     noise: flow-noise generator state. score: whole-bed score (mm^2) of the last deposit.
-    steps: control steps taken. key: PRNG key of the episode.
+    steps: control steps taken. key: PRNG key of the episode. last_action: (2,) the action
+    executed last, clipped to [-1, 1] (after a reset: the planned speed's, offset 0).
     """
 
     sim: SimState
@@ -75,6 +78,13 @@ class PrintState:
     score: jax.Array
     steps: jax.Array
     key: jax.Array
+    last_action: jax.Array
+
+
+def speed_action(speed_mm_s):
+    """The speed channel's action in [-1, 1] for `speed_mm_s` (mm/s, any shape, traceable; not
+    checked). The inverse of the env's action -> speed map (`PrintEnv.step`)."""
+    return 2.0 * (speed_mm_s - MIN_SPEED_MM_S) / (MAX_SPEED_MM_S - MIN_SPEED_MM_S) - 1.0
 
 
 def _number(name: str, value: Any, lo: float, hi: float, unit: str = "") -> float:
@@ -106,6 +116,8 @@ class PrintEnv(Env):
         "height" (height / height_scale_mm clipped to [0, 1]) or "auto" (the default: coverage
         for the outline task, height for infill).
       height_scale_mm: height (mm) shown as 1.0 in the "height" deposit view.
+      observe_action: add the last executed action to the observation under "state" (2,),
+        so that a memoryless policy knows the speed that laid the bead it sees.
       std_weight: infill only, weight (mm^2 per mm) of the height-std term of the score.
       episode_limit: step limit suggested to training wrappers (`episode_length`).
     """
@@ -130,6 +142,7 @@ class PrintEnv(Env):
         coverage_threshold_mm: float = WIDTH_THRESHOLD_MM,
         height_scale_mm: float = 0.5,
         deposit_view: str = "auto",
+        observe_action: bool = False,
         std_weight: float = 100.0,
         episode_limit: int = 1000,
         task_id: str = "",
@@ -155,6 +168,9 @@ class PrintEnv(Env):
         if deposit_view == "auto":
             deposit_view = "coverage" if self.task == "outline" else "height"
         self.deposit_view = deposit_view
+        if not isinstance(observe_action, bool):
+            raise ValueError(f"observe_action must be true or false, got {observe_action!r}")
+        self.observe_action = observe_action
         self.std_weight = _number("std_weight", std_weight, 0.0, 1e6, "mm^2/mm")
         self.episode_limit = _integer("episode_limit", episode_limit, 1, 1_000_000)
         if slices is None:
@@ -189,7 +205,10 @@ class PrintEnv(Env):
     # ---- Brax Env interface -------------------------------------------------------------------
     @property
     def observation_size(self):
-        return {PIXELS_KEY: (84, 84, 3)}
+        size = {PIXELS_KEY: (84, 84, 3)}
+        if self.observe_action:
+            size[STATE_KEY] = (2,)
+        return size
 
     @property
     def action_size(self) -> int:
@@ -224,7 +243,7 @@ class PrintEnv(Env):
         pstate = PrintState(
             sim=sim_state, slice_index=index, s=route.first_s, offset=jnp.zeros(()),
             noise=self.noise_params.init(k_noise), score=jnp.zeros(()), steps=jnp.zeros((), jnp.int32),
-            key=k_ep,
+            key=k_ep, last_action=self._initial_action(),
         )
         deposit = sim_state.heightfield  # the empty bed: no particle is active yet
         C, T = self._coverage(deposit), self._target(route)
@@ -272,6 +291,7 @@ class PrintEnv(Env):
             sim=sim_state, s=s_after, offset=jnp.where(travel, 0.0, offset),
             noise=jax.tree_util.tree_map(lambda a, b: jnp.where(finished, a, b), ps.noise, noise_state),
             score=score, steps=ps.steps + jnp.where(finished, 0, 1),
+            last_action=jnp.where(finished, ps.last_action, action),
         )
         obs = self._observation(new_ps, route, deposit, T)
         metrics = self._metrics(new_ps, route, deposit, C, T, jnp.where(finished, 1.0, factor))
@@ -318,13 +338,17 @@ class PrintEnv(Env):
             return reward_lib.infill_score(C, T, deposit, self.pixel_area_mm2, std_weight=self.std_weight)
         return reward_lib.outline_score(C, T, self.pixel_area_mm2)
 
+    def _initial_action(self) -> jax.Array:
+        """(2,) the `last_action` of a fresh episode: the planned speed, offset 0."""
+        return jnp.array([speed_action(self.planned_speed_mm_s), 0.0], jnp.float32)
+
     def _observation(self, ps: PrintState, route, deposit, T):
         heading = route_lib.heading_at(route, ps.s)
         threshold = self.coverage_threshold_mm if self.deposit_view == "coverage" else None
         return pixels_observation(
             deposit, T, route.path.astype(jnp.float32), ps.sim.nozzle_pos[:2],
             heading, bed_size_mm=self.sim.config.bed_size_mm, height_threshold_mm=threshold,
-            height_scale_mm=self.height_scale_mm,
+            height_scale_mm=self.height_scale_mm, state=ps.last_action if self.observe_action else None,
         )
 
     def _metrics(self, ps: PrintState, route, deposit, C, T, factor) -> dict[str, jax.Array]:
@@ -346,7 +370,7 @@ class PrintEnv(Env):
             "pool_size": cfg.pool_size, "bed_size_mm": cfg.bed_size_mm, "bed_cells": cfg.bed_cells,
             "substeps": cfg.substeps, "travel_substeps": self.travel_substeps,
             "final_settle_s": self.final_settle_s, "episode_limit": self.episode_limit,
-            "deposit_view": self.deposit_view,
+            "deposit_view": self.deposit_view, "observe_action": self.observe_action,
         }
 
 
