@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from baselines.brax_ppo import _env_override
-from baselines.controllers import POLICY_HELP, parse_policy
+from baselines.controllers import POLICY_HELP, env_overrides_for, parse_policy
 
 
 
@@ -29,7 +29,7 @@ def compare(task: str, policy: str, reference: str = "baseline", split: str = "h
     """Paired comparison of `policy` against `reference` on `split` of `task` (see module doc).
     env_overrides go to `diwbench.make`; None (the default): those a checkpoint among the two was
     trained with (`--env`, from its config.json, as `brax_ppo eval` does; ValueError if two
-    checkpoints differ)."""
+    checkpoints differ); what a named controller needs of the env (`needed_overrides`) is added."""
     import jax
 
     from baselines.brax_ppo import SPLITS, make_env, print_paired
@@ -39,8 +39,7 @@ def compare(task: str, policy: str, reference: str = "baseline", split: str = "h
         raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
     if max_slices is not None and max_slices < 1:  # before building the env
         raise ValueError(f"max_slices must be >= 1, got {max_slices}")
-    if env_overrides is None:
-        env_overrides = checkpoint_overrides([reference, policy])
+    env_overrides = env_overrides_for([reference, policy], env_overrides)
     env = env if env is not None else make_env(task, split=SPLITS[split], **env_overrides)
     ref_fn, ref_info = parse_policy(reference, env)
     pol_fn, pol_info = parse_policy(policy, env)
@@ -68,25 +67,6 @@ def compare(task: str, policy: str, reference: str = "baseline", split: str = "h
                          title=summary_title(f"{task} {SPLITS[split]}: {reference} - {policy}", stats))
         out["png"] = png
     return out
-
-
-def checkpoint_overrides(policies: list[str]) -> dict[str, Any]:
-    """The `diwbench.make` overrides (less the split) that the checkpoints among `policies` were
-    trained with; {} for none; ValueError naming both if two checkpoints differ."""
-    import os
-
-    from baselines.brax_ppo import find_run_config
-
-    found: dict[str, dict[str, Any]] = {}
-    for text in policies:
-        if os.path.isdir(text):
-            run = find_run_config(text) or {}
-            over = dict((run.get("hyperparameters") or {}).get("env_overrides") or {})
-            over.pop("split", None)
-            found[text] = over
-    if len({repr(sorted(o.items())) for o in found.values()}) > 1:
-        raise ValueError(f"the checkpoints were trained with different env overrides: {found}; pass --env")
-    return next(iter(found.values()), {})
 
 
 def build_parser() -> argparse.ArgumentParser:

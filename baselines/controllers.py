@@ -4,6 +4,8 @@ baselines.compare`): each POLICY string gives a batched policy_fn(obs, key) -> a
     baseline | planner            the calibrated path planner (baselines.path_planner)
     constant:SPEED_MM_S,OFFSET_MM a constant command
     width-feedback[:GAIN]         the width-feedback reference (baselines.width_feedback)
+    width-integral[:GAIN]         its integral form, which reads the last action (needs the env's
+                                  observe_action; `needed_overrides` says so to the tools)
     DIR                           a checkpoint of `python -m baselines.brax_ppo`
 """
 
@@ -12,7 +14,49 @@ from __future__ import annotations
 import os
 from typing import Any, Callable
 
-POLICY_HELP = "baseline | constant:SPEED,OFFSET | width-feedback[:GAIN] | CHECKPOINT_DIR"
+POLICY_HELP = "baseline | constant:SPEED,OFFSET | width-feedback[:GAIN] | width-integral[:GAIN] | CHECKPOINT_DIR"
+
+
+def needed_overrides(policies: list[str]) -> dict[str, Any]:
+    """The `diwbench.make` overrides that the POLICY strings need of their env (the integral
+    width feedback reads the observed last action: observe_action=True)."""
+    if any(p == "width-integral" or p.startswith("width-integral:") for p in policies):
+        return {"observe_action": True}
+    return {}
+
+
+def checkpoint_overrides(policies: list[str]) -> dict[str, Any]:
+    """The `diwbench.make` overrides (less the split) that the checkpoints among `policies` were
+    trained with; {} for none; ValueError naming both if two checkpoints differ."""
+    from baselines.brax_ppo import find_run_config
+
+    found: dict[str, dict[str, Any]] = {}
+    for text in policies:
+        if os.path.isdir(text):
+            run = find_run_config(text) or {}
+            over = dict((run.get("hyperparameters") or {}).get("env_overrides") or {})
+            over.pop("split", None)
+            found[text] = over
+    if len({repr(sorted(o.items())) for o in found.values()}) > 1:
+        raise ValueError(f"the checkpoints were trained with different env overrides: {found}; pass --env")
+    return next(iter(found.values()), {})
+
+
+def env_overrides_for(policies: list[str], given: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The env overrides to print `policies` with: `given` (None: those of a checkpoint among
+    them, `checkpoint_overrides`), plus what a named controller needs (`needed_overrides`)."""
+    base = checkpoint_overrides(policies) if given is None else dict(given)
+    return {**needed_overrides(policies), **base}
+
+
+def _gain(text: str, default: float) -> float:
+    if ":" not in text:
+        return default
+    name, value = text.split(":", 1)
+    try:
+        return float(value)
+    except ValueError:
+        raise ValueError(f"policy {text!r}: expected {name}:GAIN, e.g. {name}:0.5") from None
 
 
 def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
@@ -31,13 +75,13 @@ def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
     if text == "width-feedback" or text.startswith("width-feedback:"):
         from baselines import width_feedback
 
-        gain = width_feedback.DEFAULT_GAIN
-        if ":" in text:
-            try:
-                gain = float(text.split(":", 1)[1])
-            except ValueError:
-                raise ValueError(f"policy {text!r}: expected width-feedback:GAIN, e.g. width-feedback:0.5") from None
+        gain = _gain(text, width_feedback.DEFAULT_GAIN)
         return width_feedback.make_policy(env, gain), {"policy": "width-feedback", "gain": gain}
+    if text == "width-integral" or text.startswith("width-integral:"):
+        from baselines import width_feedback
+
+        gain = _gain(text, width_feedback.DEFAULT_INTEGRAL_GAIN)
+        return width_feedback.make_integral_policy(env, gain), {"policy": "width-integral", "gain": gain}
     if os.path.isdir(text):
         import jax
 
@@ -47,5 +91,5 @@ def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
         key0 = jax.random.PRNGKey(0)
         return ((lambda obs, key=None: policy.batched(obs, key0 if key is None else key)),
                 {"policy": "checkpoint", "checkpoint": os.path.abspath(text)})
-    raise ValueError(f"policy {text!r}: expected baseline, constant:SPEED,OFFSET, width-feedback[:GAIN] or an "
-                     "existing checkpoint directory")
+    raise ValueError(f"policy {text!r}: expected baseline, constant:SPEED,OFFSET, width-feedback[:GAIN], "
+                     "width-integral[:GAIN] or an existing checkpoint directory")

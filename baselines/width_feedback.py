@@ -19,6 +19,12 @@ band); with the outline's default coverage view (0/1) the channel is used as it 
 `deposit_view="height"` view it is thresholded at the env's coverage height first, which gives
 the same coverage (both views threshold after sampling).
 
+`integral_policy` is the same measurement with memory: it reads the speed it commanded last
+from the observation's "state" vector (the env's `observe_action`) and moves it by the width
+error, so that a slow flow deviation is cancelled in full rather than in part:
+
+    v    = v_last * (w / w_planned) ** gain,  v_last held where the window shows no bead
+
 No library offers a controller of our observation; it is a few lines of JAX on the view.
 """
 
@@ -32,11 +38,12 @@ import numpy as np
 
 from baselines import calibration
 from baselines.path_planner import speed_action
-from diwbench.envs.observation import MASK_FRACTION, PIXELS_KEY, VIEW_MM, mask_bounds, view_offsets_mm
+from diwbench.envs.observation import MASK_FRACTION, PIXELS_KEY, STATE_KEY, VIEW_MM, mask_bounds, view_offsets_mm
 from diwbench.envs.observation import VIEW_PIXELS as PIXELS
 from diwbench.envs.print_env import MAX_SPEED_MM_S, MIN_SPEED_MM_S
 
 DEFAULT_GAIN = 0.5
+DEFAULT_INTEGRAL_GAIN = 0.5
 
 
 def _nonneg(name: str, value, hi: float) -> float:
@@ -96,11 +103,58 @@ def feedback_policy(speed_mm_s: float, planned_width_mm: float, gain: float = DE
     return policy
 
 
-def make_policy(env, gain: float = DEFAULT_GAIN, calibration_file=None) -> Callable:
-    """The width-feedback controller for an outline env, around its calibrated planner speed."""
+def integral_policy(planned_width_mm: float, gain: float = DEFAULT_INTEGRAL_GAIN, window_mm: float = 0.5,
+                    band_mm: float = 0.5, coverage_level: float | None = None, min_seen: float = 0.25) -> Callable:
+    """policy_fn(obs, key) -> (..., 2) actions of the integral width-feedback law (module doc).
+
+    obs: {"pixels/view": (..., 84, 84, 3), "state": (..., 2)} with "state" the last executed
+    action (an env made with observe_action=True; after a reset it holds the planned speed).
+    Where the window's width is below `min_seen` x planned (no bead behind the nozzle yet: the
+    start of a run) the last speed is kept. The width ratio is clipped to [0.5, 2] per step."""
+    if not float(planned_width_mm) > 0:
+        raise ValueError(f"planned_width_mm must be > 0, got {planned_width_mm}")
+    gain = _nonneg("gain", gain, 4.0)
+    min_seen = _nonneg("min_seen", min_seen, 1.0)
+    mask = window_mask(window_mm, band_mm)
+
+    def policy(obs, key=None):
+        del key
+        if not isinstance(obs, dict) or STATE_KEY not in obs:
+            raise ValueError(f"the integral width-feedback controller reads the last action from obs[{STATE_KEY!r}]: "
+                             "make the env with observe_action=True (--env observe_action=true)")
+        pixels, last = obs[PIXELS_KEY], obs[STATE_KEY]
+        if pixels.shape[-3:] != (PIXELS, PIXELS, 3) or last.shape[-1:] != (2,):
+            raise ValueError(f"obs must hold {PIXELS_KEY!r} (..., {PIXELS}, {PIXELS}, 3) and {STATE_KEY!r} (..., 2), "
+                             f"got {pixels.shape} and {last.shape}")
+        v_last = MIN_SPEED_MM_S + 0.5 * (last[..., 0] + 1.0) * (MAX_SPEED_MM_S - MIN_SPEED_MM_S)
+        ratio = observed_width_mm(pixels, mask, coverage_level) / planned_width_mm
+        step = jnp.where(ratio < min_seen, 1.0, jnp.clip(ratio, 0.5, 2.0) ** gain)
+        v = jnp.clip(v_last * step, MIN_SPEED_MM_S, MAX_SPEED_MM_S)
+        a0 = speed_action(v)
+        return jnp.stack([a0, jnp.zeros_like(a0)], axis=-1).astype(jnp.float32)
+
+    return policy
+
+
+def _coverage_level(env) -> float | None:
     if getattr(env, "task", None) != "outline":
         raise ValueError(f"the width-feedback controller needs an outline task (coverage view), "
                          f"got task {getattr(env, 'task', None)!r}")
-    level = env.coverage_threshold_mm / env.height_scale_mm if env.deposit_view == "height" else None
+    return env.coverage_threshold_mm / env.height_scale_mm if env.deposit_view == "height" else None
+
+
+def make_policy(env, gain: float = DEFAULT_GAIN, calibration_file=None) -> Callable:
+    """The width-feedback controller for an outline env, around its calibrated planner speed."""
+    level = _coverage_level(env)
     return feedback_policy(calibration.speed_for(env, calibration_file), env.bead_width_mm, gain,
                            coverage_level=level)
+
+
+def make_integral_policy(env, gain: float = DEFAULT_INTEGRAL_GAIN) -> Callable:
+    """The integral width-feedback controller for an outline env made with observe_action=True;
+    it starts from the env's initial last action (the planned speed, `planned_speed_mm_s`)."""
+    level = _coverage_level(env)
+    if not getattr(env, "observe_action", False):
+        raise ValueError("the integral width-feedback controller needs the env's observe_action "
+                         "(diwbench.make(..., observe_action=True), --env observe_action=true)")
+    return integral_policy(env.bead_width_mm, gain, coverage_level=level)

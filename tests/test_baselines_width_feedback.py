@@ -106,7 +106,7 @@ def test_a_height_view_thresholded_at_the_coverage_level_gives_the_coverage_widt
 
 
 def test_compare_takes_the_env_overrides_a_checkpoint_was_trained_with(tmp_path):
-    from baselines.compare import checkpoint_overrides
+    from baselines.controllers import checkpoint_overrides
 
     def run_dir(name, overrides):
         d = tmp_path / name
@@ -121,3 +121,54 @@ def test_compare_takes_the_env_overrides_a_checkpoint_was_trained_with(tmp_path)
     assert checkpoint_overrides(["baseline", "width-feedback:0.5"]) == {}
     with pytest.raises(ValueError, match="different env overrides"):
         checkpoint_overrides([a, b])
+
+
+def _last(speed_mm_s: float, batch: int = 1) -> np.ndarray:
+    return np.broadcast_to(np.asarray(action_for(speed_mm_s)), (batch, 2)).astype(np.float32)
+
+
+def _speed(action) -> float:
+    return 0.2 + (float(action[0]) + 1.0) / 2.0 * 1.8
+
+
+def test_integral_law_moves_the_last_speed_by_the_width_error_and_holds_it_without_a_bead():
+    planned = 14 * PX
+    pol = width_feedback.integral_policy(planned, gain=0.5)
+    for rows, factor in ((14, 1.0), (20, (20 / 14) ** 0.5), (10, (10 / 14) ** 0.5), (0, 1.0)):
+        a = np.asarray(pol({"pixels/view": _view(rows), "state": _last(0.9)}))[0]
+        assert _speed(a) == pytest.approx(0.9 * factor, rel=1e-5), rows
+        assert a[1] == 0.0
+    a = np.asarray(pol({"pixels/view": _view(14, 3), "state": _last(0.9, 3)}))
+    assert a.shape == (3, 2) and a.dtype == np.float32
+    with pytest.raises(ValueError, match="observe_action"):
+        pol({"pixels/view": _view(14)})
+    with pytest.raises(ValueError, match="observe_action"):
+        width_feedback.make_integral_policy(type("Env", (), {"task": "outline", "deposit_view": "coverage",
+                                                             "observe_action": False})())
+
+
+def test_integral_law_cancels_a_flow_offset_that_the_proportional_law_only_reduces():
+    """On a bead-width plant w = w0 (f v0 / v)^0.48 (the simulator's fit) with a flow factor f =
+    0.7, the integral law reaches the planned width; the proportional law stays narrow."""
+    planned, v0, f = 14 * PX, 1.2, 0.7
+    rows = lambda v: int(round(14 * (f * v0 / v) ** 0.48))  # noqa: E731
+    integral = width_feedback.integral_policy(planned, gain=0.5)
+    proportional = width_feedback.feedback_policy(v0, planned, gain=0.5)
+    v_i = v_p = v0
+    for _ in range(40):
+        v_i = _speed(np.asarray(integral({"pixels/view": _view(rows(v_i)), "state": _last(v_i)}))[0])
+        v_p = _speed(np.asarray(proportional({"pixels/view": _view(rows(v_p))}))[0])
+    assert rows(v_i) == 14 and v_i == pytest.approx(f * v0, rel=0.08)
+    assert rows(v_p) < 14
+
+
+def test_tools_make_the_env_that_a_controller_needs():
+    from baselines.controllers import env_overrides_for, needed_overrides
+
+    assert needed_overrides(["baseline", "width-integral:0.3"]) == {"observe_action": True}
+    assert needed_overrides(["baseline", "width-feedback"]) == {}
+    assert env_overrides_for(["baseline", "width-integral"], {"deposit_view": "height"}) == {
+        "observe_action": True, "deposit_view": "height"}
+    assert env_overrides_for(["baseline", "constant:1.0,0"]) == {}
+    with pytest.raises(ValueError, match="width-integral:GAIN"):
+        parse_policy("width-integral:x", None)

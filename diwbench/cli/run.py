@@ -5,8 +5,9 @@
     diwbench run --task Outline-Noisy-v0 --policy runs/ppo/ --slice 0     # a PPO checkpoint
 
 POLICY: `baseline` (the calibrated path planner), `constant:SPEED_MM_S,OFFSET_MM`,
-`width-feedback[:GAIN]` (baselines.width_feedback), or a checkpoint directory of
-`python -m baselines.brax_ppo` (see baselines.controllers).
+`width-feedback[:GAIN]`, `width-integral[:GAIN]` (baselines.width_feedback), or a checkpoint directory of
+`python -m baselines.brax_ppo` (see baselines.controllers). The env is made with the overrides a checkpoint was trained
+with (`--env` of its run) and those the controller needs.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from baselines.controllers import POLICY_HELP, parse_policy
+from baselines.controllers import POLICY_HELP, env_overrides_for, parse_policy
 from diwbench.bench.common import write_json
 
 
@@ -41,7 +42,9 @@ def run(args: argparse.Namespace) -> int:
     from diwbench.evaluate import print_slices, progress_bar
 
     try:
-        overrides = {} if args.split is None else {"split": args.split}
+        overrides = env_overrides_for([args.policy])  # a checkpoint's own, what a controller needs
+        if args.split is not None:
+            overrides["split"] = args.split
         env = diwbench.make(args.task, **overrides)
         if not 0 <= args.slice < env.n_slices:
             raise ValueError(f"--slice must be in [0, {env.n_slices}) for {args.task} ({env.split}), got {args.slice}")
