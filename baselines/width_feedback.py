@@ -23,7 +23,13 @@ the same coverage (both views threshold after sampling).
 from the observation's "state" vector (the env's `observe_action`) and moves it by the width
 error, so that a slow flow deviation is cancelled in full rather than in part:
 
-    v    = v_last * (w / w_planned) ** gain,  v_last held where the window shows no bead
+    v    = v_last * clip(w / w_planned, 0.8, 1.25) ** gain
+           (v_last held where the window shows less than half the planned width: no bead yet)
+
+The clip keeps a window spoilt by a corner or a neighbouring ring (which reads far too narrow
+or too wide) from walking the speed away: with a wider clip, [0.5, 2], the narrow readings
+pulled the speed down more than the wide ones pushed it up, and the law over-deposited
+(docs/results.md, session 11).
 
 No library offers a controller of our observation; it is a few lines of JAX on the view.
 """
@@ -104,17 +110,23 @@ def feedback_policy(speed_mm_s: float, planned_width_mm: float, gain: float = DE
 
 
 def integral_policy(planned_width_mm: float, gain: float = DEFAULT_INTEGRAL_GAIN, window_mm: float = 0.5,
-                    band_mm: float = 0.5, coverage_level: float | None = None, min_seen: float = 0.25) -> Callable:
+                    band_mm: float = 0.5, coverage_level: float | None = None, min_seen: float = 0.5,
+                    max_ratio: float = 1.25) -> Callable:
     """policy_fn(obs, key) -> (..., 2) actions of the integral width-feedback law (module doc).
 
     obs: {"pixels/view": (..., 84, 84, 3), "state": (..., 2)} with "state" the last executed
     action (an env made with observe_action=True; after a reset it holds the planned speed).
     Where the window's width is below `min_seen` x planned (no bead behind the nozzle yet: the
-    start of a run) the last speed is kept. The width ratio is clipped to [0.5, 2] per step."""
+    start of a run, a tight turn) the last speed is kept. The width ratio is clipped to
+    [1 / max_ratio, max_ratio] per step, symmetric in log, so that a window spoilt by a corner
+    moves the speed no more than a true width error of that size would."""
     if not float(planned_width_mm) > 0:
         raise ValueError(f"planned_width_mm must be > 0, got {planned_width_mm}")
     gain = _nonneg("gain", gain, 4.0)
     min_seen = _nonneg("min_seen", min_seen, 1.0)
+    if isinstance(max_ratio, bool) or not isinstance(max_ratio, numbers.Real) or not 1.0 <= float(max_ratio) <= 4.0:
+        raise ValueError(f"max_ratio must be a number in [1, 4], got {max_ratio!r}")
+    max_ratio = float(max_ratio)
     mask = window_mask(window_mm, band_mm)
 
     def policy(obs, key=None):
@@ -128,7 +140,7 @@ def integral_policy(planned_width_mm: float, gain: float = DEFAULT_INTEGRAL_GAIN
                              f"got {pixels.shape} and {last.shape}")
         v_last = MIN_SPEED_MM_S + 0.5 * (last[..., 0] + 1.0) * (MAX_SPEED_MM_S - MIN_SPEED_MM_S)
         ratio = observed_width_mm(pixels, mask, coverage_level) / planned_width_mm
-        step = jnp.where(ratio < min_seen, 1.0, jnp.clip(ratio, 0.5, 2.0) ** gain)
+        step = jnp.where(ratio < min_seen, 1.0, jnp.clip(ratio, 1.0 / max_ratio, max_ratio) ** gain)
         v = jnp.clip(v_last * step, MIN_SPEED_MM_S, MAX_SPEED_MM_S)
         a0 = speed_action(v)
         return jnp.stack([a0, jnp.zeros_like(a0)], axis=-1).astype(jnp.float32)

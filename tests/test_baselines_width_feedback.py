@@ -134,7 +134,9 @@ def _speed(action) -> float:
 def test_integral_law_moves_the_last_speed_by_the_width_error_and_holds_it_without_a_bead():
     planned = 14 * PX
     pol = width_feedback.integral_policy(planned, gain=0.5)
-    for rows, factor in ((14, 1.0), (20, (20 / 14) ** 0.5), (10, (10 / 14) ** 0.5), (0, 1.0)):
+    # the ratio is clipped to [0.8, 1.25]; below half the planned width (no bead yet) the speed is held
+    for rows, factor in ((14, 1.0), (16, (16 / 14) ** 0.5), (12, (12 / 14) ** 0.5), (20, 1.25 ** 0.5),
+                         (8, 0.8 ** 0.5), (6, 1.0), (0, 1.0)):
         a = np.asarray(pol({"pixels/view": _view(rows), "state": _last(0.9)}))[0]
         assert _speed(a) == pytest.approx(0.9 * factor, rel=1e-5), rows
         assert a[1] == 0.0
@@ -142,6 +144,8 @@ def test_integral_law_moves_the_last_speed_by_the_width_error_and_holds_it_witho
     assert a.shape == (3, 2) and a.dtype == np.float32
     with pytest.raises(ValueError, match="observe_action"):
         pol({"pixels/view": _view(14)})
+    with pytest.raises(ValueError, match="max_ratio"):
+        width_feedback.integral_policy(planned, max_ratio=0.5)
     with pytest.raises(ValueError, match="observe_action"):
         width_feedback.make_integral_policy(type("Env", (), {"task": "outline", "deposit_view": "coverage",
                                                              "observe_action": False})())
