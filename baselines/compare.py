@@ -16,9 +16,9 @@ import argparse
 import sys
 from typing import Any
 
-import numpy as np
 
 from baselines.brax_ppo import _env_override
+from baselines.evaluation_stats import add_paired_arguments
 from baselines.controllers import POLICY_HELP, env_overrides_for, parse_policy
 
 
@@ -33,7 +33,7 @@ def compare(task: str, policy: str, reference: str = "baseline", split: str = "h
     import jax
 
     from baselines.brax_ppo import SPLITS, make_env, print_paired
-    from baselines.evaluation_stats import paired_improvement, plot_improvement, summary_title
+    from baselines.evaluation_stats import paired_improvement, paired_slices, plot_improvement, summary_title
 
     if split not in SPLITS:
         raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
@@ -48,22 +48,19 @@ def compare(task: str, policy: str, reference: str = "baseline", split: str = "h
     console = console or Console(stderr=True)
     ref, pol, wall = print_paired(env, ref_fn, pol_fn, max_slices, seed, console, progress,
                                   f"[bold]compare[/bold] {task} {SPLITS[split]}: {reference}, {policy}")
-    n = len(ref["average_offset_mm"])
-    idx = np.arange(n)
-    stats = paired_improvement(ref["average_offset_mm"], pol["average_offset_mm"])
-    improvement = ref["average_offset_mm"] - pol["average_offset_mm"]
+    stats, improvement, table = paired_slices(
+        ref, pol, metrics=("average_offset_mm", "under_mm", "over_mm", "height_std_um", "steps"))
+    n = len(improvement)
     out: dict[str, Any] = {
         "task": task, "split": SPLITS[split], "env_overrides": dict(env_overrides or {}), "seed": seed, "n_slices": n, "wall_s": wall,
         "reference": {"name": reference, **ref_info}, "policy": {"name": policy, **pol_info},
         "device": jax.devices()[0].platform, "average_offset": stats,
-        "slices": {"slice_index": idx.tolist(), "improvement_mm": improvement.tolist(),
-                   **{f"{side}_{m}": d[m].tolist() for side, d in (("reference", ref), ("policy", pol))
-                      for m in ("average_offset_mm", "under_mm", "over_mm", "height_std_um", "steps")}},
+        "slices": table,
     }
     if env.task == "infill":
         out["height_std_um"] = paired_improvement(ref["height_std_um"], pol["height_std_um"])
     if png:
-        plot_improvement(improvement, png, labels=[str(i) for i in idx],
+        plot_improvement(improvement, png, labels=[str(i) for i in range(n)],
                          title=summary_title(f"{task} {SPLITS[split]}: {reference} - {policy}", stats))
         out["png"] = png
     return out
@@ -74,24 +71,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", required=True, help="task id (`diwbench tasks` lists them)")
     p.add_argument("--policy", required=True, help=POLICY_HELP)
     p.add_argument("--reference", default="baseline", help=f"the controller compared against (default baseline): {POLICY_HELP}")
-    p.add_argument("--split", default="heldout", help="heldout (default), train or all")
-    p.add_argument("--slices", type=int, default=None, metavar="N", help="only the first N slices of the split")
-    p.add_argument("--seed", type=int, default=0, help="seed of the flow-noise draws (default 0)")
-    p.add_argument("--json", nargs="?", const="-", metavar="FILE", help="write the result as JSON to FILE (no FILE: stdout)")
-    p.add_argument("--png", metavar="OUT", help="bar chart of the improvement per slice")
+    add_paired_arguments(p)
     p.add_argument("--env", type=_env_override, action="append", default=None, metavar="KEY=VALUE",
                    help="an override for diwbench.make (JSON value), repeatable (default: a checkpoint's own)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    import json
-
     from rich.console import Console
 
-    from baselines.evaluation_stats import json_safe
-    from diwbench.bench.common import write_json
+    from baselines.evaluation_stats import emit_json, summary_line
 
     args = build_parser().parse_args(argv)
     console = Console(stderr=True)
@@ -101,13 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, KeyError) as err:
         console.print(f"[red]baselines.compare: {err}[/red]")
         return 2
-    s = out["average_offset"]
-    console.print(f"{args.policy} vs {args.reference}: mean improvement {s['mean_improvement']:+.4f} mm, "
-                  f"{round(s['fraction_improved'] * s['n'])}/{s['n']} slices improved, one-sided p {s['p_one_sided']:.3g}")
-    if args.json == "-":
-        print(json.dumps(json_safe(out), indent=2))
-    elif args.json:
-        write_json(args.json, json_safe(out))
+    console.print(f"{args.policy} vs {args.reference}: " + summary_line(out["average_offset"]))
+    emit_json(args.json, out)
     return 0
 
 

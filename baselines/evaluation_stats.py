@@ -107,3 +107,46 @@ def plot_improvement(improvement_mm: Sequence[float], path: str, title: str = ""
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def add_paired_arguments(parser) -> None:
+    """The options every paired-comparison command shares: --split, --slices, --seed, --json,
+    --png, --no-progress (`baselines.compare`, `baselines.flow_oracle`)."""
+    parser.add_argument("--split", default="heldout", help="heldout (default), train or all")
+    parser.add_argument("--slices", type=int, default=None, metavar="N", help="only the first N slices of the split")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the flow-noise draws (default 0)")
+    parser.add_argument("--json", nargs="?", const="-", metavar="FILE",
+                        help="write the result as JSON to FILE (no FILE: stdout)")
+    parser.add_argument("--png", metavar="OUT", help="bar chart of the improvement per slice")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def summary_line(stats: dict[str, Any]) -> str:
+    """'mean improvement +x mm, k/n slices improved, one-sided p y' of `paired_improvement`."""
+    return (f"mean improvement {stats['mean_improvement']:+.4f} mm, "
+            f"{round(stats['fraction_improved'] * stats['n'])}/{stats['n']} slices improved, "
+            f"one-sided p {stats['p_one_sided']:.3g}")
+
+
+def emit_json(target: str | None, result: dict[str, Any]) -> None:
+    """Write `result` (made JSON-safe) to the file `target`, to stdout for "-", nowhere for None."""
+    import json
+
+    from diwbench.bench.common import write_json
+
+    if target == "-":
+        print(json.dumps(json_safe(result), indent=2))
+    elif target:
+        write_json(target, json_safe(result))
+
+
+def paired_slices(reference: dict[str, Any], policy: dict[str, Any], names: tuple[str, str] = ("reference", "policy"),
+                  metrics: Sequence[str] = ("average_offset_mm", "under_mm", "over_mm", "steps")):
+    """(paired_improvement stats, improvement per slice (n,), the JSON "slices" table) of two
+    controllers' per-slice results (dicts of (n,) arrays, paired by index); the table holds
+    slice_index, improvement_mm and, per side, NAME_METRIC lists."""
+    ref, pol = np.asarray(reference["average_offset_mm"]), np.asarray(policy["average_offset_mm"])
+    improvement = ref - pol
+    table = {"slice_index": list(range(len(ref))), "improvement_mm": improvement.tolist(),
+             **{f"{name}_{m}": np.asarray(d[m]).tolist() for name, d in zip(names, (reference, policy)) for m in metrics}}
+    return paired_improvement(ref, pol), improvement, table

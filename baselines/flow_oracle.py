@@ -66,7 +66,7 @@ def compare_with_planner(task: str, speed_mm_s: float, split: str = "held_out", 
 
     from baselines import calibration, path_planner
     from baselines.brax_ppo import SPLITS, make_env
-    from baselines.evaluation_stats import paired_improvement, plot_improvement, summary_title
+    from baselines.evaluation_stats import paired_slices, plot_improvement, summary_title
     from diwbench.evaluate import print_slices, progress_bar
 
     if split not in SPLITS:
@@ -87,15 +87,12 @@ def compare_with_planner(task: str, speed_mm_s: float, split: str = "held_out", 
         with progress_bar(console, int(env.episode_limit), n, enabled=progress) as on_chunk:
             res = print_slices(e, fn, idx, jax.random.PRNGKey(seed), on_chunk=on_chunk)
         out[name] = {k: np.asarray(res[k]) for k in ("average_offset_mm", "under_mm", "over_mm", "steps", "done")}
-    stats = paired_improvement(out["planner"]["average_offset_mm"], out["oracle"]["average_offset_mm"])
-    improvement = out["planner"]["average_offset_mm"] - out["oracle"]["average_offset_mm"]
+    stats, improvement, table = paired_slices(out["planner"], out["oracle"], names=("planner", "oracle"))
     result: dict[str, Any] = {
         "task": task, "split": SPLITS[split], "seed": seed, "n_slices": n, "env_overrides": dict(env_overrides or {}),
         "oracle_speed_mm_s": speed_mm_s, "planner_speed_mm_s": calibration.speed_for(env),
         "device": jax.devices()[0].platform, "average_offset": stats,
-        "slices": {"slice_index": idx.tolist(), "improvement_mm": improvement.tolist(),
-                   **{f"{side}_{m}": out[side][m].tolist() for side in ("planner", "oracle")
-                      for m in ("average_offset_mm", "under_mm", "over_mm", "steps")}},
+        "slices": table,
     }
     if png:
         plot_improvement(improvement, png, labels=[str(i) for i in idx],
@@ -106,28 +103,21 @@ def compare_with_planner(task: str, speed_mm_s: float, split: str = "held_out", 
 
 def build_parser() -> argparse.ArgumentParser:
     from baselines.brax_ppo import _env_override
+    from baselines.evaluation_stats import add_paired_arguments
 
     p = argparse.ArgumentParser(prog="python -m baselines.flow_oracle", description=__doc__.splitlines()[0])
     p.add_argument("--task", required=True, help="a task id with flow noise, e.g. Outline-Noisy-v0")
     p.add_argument("--speed", type=float, required=True, metavar="MM_S", help="speed at flow factor 1 (mm/s)")
-    p.add_argument("--split", default="heldout", help="heldout (default), train or all")
-    p.add_argument("--slices", type=int, default=None, metavar="N", help="only the first N slices of the split")
-    p.add_argument("--seed", type=int, default=0, help="seed of the flow-noise draws (default 0)")
-    p.add_argument("--json", nargs="?", const="-", metavar="FILE", help="write the result as JSON to FILE (no FILE: stdout)")
-    p.add_argument("--png", metavar="OUT", help="bar chart of the improvement per slice")
+    add_paired_arguments(p)
     p.add_argument("--env", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
                    help="an override for diwbench.make (JSON value), repeatable")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    import json
-
     from rich.console import Console
 
-    from baselines.evaluation_stats import json_safe
-    from diwbench.bench.common import write_json
+    from baselines.evaluation_stats import emit_json, summary_line
 
     args = build_parser().parse_args(argv)
     console = Console(stderr=True)
@@ -137,13 +127,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, KeyError) as err:
         console.print(f"[red]baselines.flow_oracle: {err}[/red]")
         return 2
-    s = out["average_offset"]
-    console.print(f"flow oracle {args.speed:g} mm/s vs planner: mean improvement {s['mean_improvement']:+.4f} mm, "
-                  f"{round(s['fraction_improved'] * s['n'])}/{s['n']} slices improved, one-sided p {s['p_one_sided']:.3g}")
-    if args.json == "-":
-        print(json.dumps(json_safe(out), indent=2))
-    elif args.json:
-        write_json(args.json, json_safe(out))
+    console.print(f"flow oracle {args.speed:g} mm/s vs planner: " + summary_line(out["average_offset"]))
+    emit_json(args.json, out)
     return 0
 
 
