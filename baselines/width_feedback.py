@@ -49,7 +49,7 @@ from diwbench.envs.observation import VIEW_PIXELS as PIXELS
 from diwbench.envs.print_env import MAX_SPEED_MM_S, MIN_SPEED_MM_S
 
 DEFAULT_GAIN = 0.5
-DEFAULT_INTEGRAL_GAIN = 0.5
+DEFAULT_INTEGRAL_GAIN = 0.25  # chosen on 16 training slices (docs/results.md, session 11)
 
 
 def _nonneg(name: str, value, hi: float) -> float:
