@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from diwbench.data import (
-    SliceBatch,
     build_slice,
     load_slice_batch,
     procedural_dataset,

@@ -1,7 +1,6 @@
 """The embedded procedural generator: every family builds, deterministic by seed, the plain
 square, difficulty relative to the bead width, spec parsing errors."""
 
-import numpy as np
 import pytest
 
 from diwbench.data import SHAPES, build_slice, make_shape, parse_shape_spec, procedural_dataset, procedural_spec, procedural_specs

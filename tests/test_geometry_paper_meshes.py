@@ -1,7 +1,6 @@
 """Every mesh of ../shared/data/paper_stls with its rows of paper_slices.csv either slices or
 is skipped with a reason (runs only when the shared folder is present)."""
 
-import collections
 import csv
 import os
 import time
