@@ -24,6 +24,17 @@ def test_run_writes_metrics_png_and_video(tmp_path):
     assert (tmp_path / "run.gif").stat().st_size > 1_000
 
 
+def test_run_makes_the_env_that_the_integral_controller_needs(tmp_path):
+    """width-integral reads the last action: `run` builds the env with observe_action itself."""
+    out = tmp_path / "run.json"
+    rc = main(["run", "--task", "Outline-Tiny-Noisy-v0", "--policy", "width-integral:0.25", "--slice", "0",
+               "--max-steps", "8", "--json", str(out)])
+    assert rc == 0
+    s = json.loads(out.read_text())
+    assert s["policy"] == "width-integral" and s["gain"] == 0.25 and s["steps"] == 8
+    assert s["average_offset_mm"] > 0.0
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--task", "Outline-Nope-v0"], "unknown task id 'Outline-Nope-v0'"),
     (["--task", "Outline-Tiny-v0", "--policy", "constant:fast"], "expected constant:SPEED_MM_S,OFFSET_MM"),
