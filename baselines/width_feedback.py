@@ -46,7 +46,7 @@ from baselines import calibration
 from baselines.path_planner import speed_action
 from diwbench.envs.observation import MASK_FRACTION, PIXELS_KEY, STATE_KEY, VIEW_MM, mask_bounds, view_offsets_mm
 from diwbench.envs.observation import VIEW_PIXELS as PIXELS
-from diwbench.envs.print_env import MAX_SPEED_MM_S, MIN_SPEED_MM_S
+from diwbench.envs.print_env import MAX_SPEED_MM_S, MIN_SPEED_MM_S, action_speed
 
 DEFAULT_GAIN = 0.5
 DEFAULT_INTEGRAL_GAIN = 0.25  # chosen on 16 training slices (docs/results.md, session 11)
@@ -138,7 +138,7 @@ def integral_policy(planned_width_mm: float, gain: float = DEFAULT_INTEGRAL_GAIN
         if pixels.shape[-3:] != (PIXELS, PIXELS, 3) or last.shape[-1:] != (2,):
             raise ValueError(f"obs must hold {PIXELS_KEY!r} (..., {PIXELS}, {PIXELS}, 3) and {STATE_KEY!r} (..., 2), "
                              f"got {pixels.shape} and {last.shape}")
-        v_last = MIN_SPEED_MM_S + 0.5 * (last[..., 0] + 1.0) * (MAX_SPEED_MM_S - MIN_SPEED_MM_S)
+        v_last = action_speed(last[..., 0])
         ratio = observed_width_mm(pixels, mask, coverage_level) / planned_width_mm
         step = jnp.where(ratio < min_seen, 1.0, jnp.clip(ratio, 1.0 / max_ratio, max_ratio) ** gain)
         v = jnp.clip(v_last * step, MIN_SPEED_MM_S, MAX_SPEED_MM_S)

@@ -83,8 +83,14 @@ class PrintState:
 
 def speed_action(speed_mm_s):
     """The speed channel's action in [-1, 1] for `speed_mm_s` (mm/s, any shape, traceable; not
-    checked). The inverse of the env's action -> speed map (`PrintEnv.step`)."""
+    checked). The inverse of `action_speed`."""
     return 2.0 * (speed_mm_s - MIN_SPEED_MM_S) / (MAX_SPEED_MM_S - MIN_SPEED_MM_S) - 1.0
+
+
+def action_speed(action0):
+    """The speed (mm/s) that the speed channel's action in [-1, 1] commands (any shape, traceable):
+    -1 -> 0.2 mm/s, 1 -> 2 mm/s, linear between."""
+    return MIN_SPEED_MM_S + 0.5 * (action0 + 1.0) * (MAX_SPEED_MM_S - MIN_SPEED_MM_S)
 
 
 def _number(name: str, value: Any, lo: float, hi: float, unit: str = "") -> float:
@@ -258,7 +264,7 @@ class PrintEnv(Env):
         cfg = self.sim.config
         route = route_lib.take(self.routes, ps.slice_index)
         action = jnp.clip(jnp.nan_to_num(jnp.asarray(action, jnp.float32)), -1.0, 1.0)
-        speed = MIN_SPEED_MM_S + 0.5 * (action[0] + 1.0) * (MAX_SPEED_MM_S - MIN_SPEED_MM_S)
+        speed = action_speed(action[0])
         offset = MAX_OFFSET_MM * action[1]
         finished = state.done > 0.5
 
