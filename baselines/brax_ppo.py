@@ -412,6 +412,18 @@ class Policy:
     def __call__(self, obs):
         return self._single(obs)
 
+    def check_env(self, env) -> None:
+        """ValueError naming the keys if `env`'s observations lack one this policy reads, or give
+        it another shape (a run trained with `--env observe_action=true` needs that env)."""
+        if not isinstance(self.observation_size, dict) or not isinstance(env.observation_size, dict):
+            return
+        have = {k: tuple(v) for k, v in env.observation_size.items()}
+        wrong = {k: tuple(v) for k, v in self.observation_size.items() if have.get(k) != tuple(v)}
+        if wrong:
+            raise ValueError(f"checkpoint {self.step_dir} reads observations {wrong}, which the env does not "
+                             f"give (it gives {have}); make the env with the overrides the run was trained with "
+                             "(its config.json's env_overrides, e.g. --env observe_action=true)")
+
 
 def load_policy(checkpoint: str, deterministic: bool = True, action_scale: Sequence[float] | None = None) -> Policy:
     """The policy of the last checkpoint under `checkpoint` (run dir, checkpoints dir or a step
@@ -867,6 +879,7 @@ def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, 
         overrides = dict((run.get("hyperparameters") or {}).get("env_overrides") or {})
         overrides.pop("split", None)
         env = make_env(task, split=SPLITS[split], **overrides)
+    policy.check_env(env)
     if baseline_fn is None:
         from baselines.path_planner import make_policy
 

@@ -88,6 +88,7 @@ def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
         from baselines.brax_ppo import load_policy
 
         policy = load_policy(text)  # deterministic: the key does not change its actions
+        policy.check_env(env)
         key0 = jax.random.PRNGKey(0)
         return ((lambda obs, key=None: policy.batched(obs, key0 if key is None else key)),
                 {"policy": "checkpoint", "checkpoint": os.path.abspath(text)})

@@ -235,6 +235,9 @@ def test_a_state_vector_reaches_both_networks_and_the_loaded_policy(tmp_path):
     state = jnp.array([[-0.9, 0.0], [0.0, 0.5], [0.9, -0.9]], jnp.float32)
     a = np.asarray(policy.batched({"pixels/view": pixels, "state": state}, jax.random.PRNGKey(0)))
     assert a.shape == (3, 2) and np.ptp(a[:, 0]) > 0 and np.ptp(a[:, 1]) > 0
+    policy.check_env(FakeStateEnv())
+    with pytest.raises(ValueError, match="reads observations .*'state'.*observe_action=true"):
+        policy.check_env(FakePixelEnv())  # an env without the state vector: named, not a JAX KeyError
 
 
 def test_path_planner_center_needs_a_calibration():
