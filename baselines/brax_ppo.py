@@ -363,6 +363,14 @@ def latest_checkpoint(path: str) -> tuple[int, str]:
     return found[-1]
 
 
+def run_env_overrides(run: dict[str, Any] | None) -> dict[str, Any]:
+    """The `diwbench.make` overrides (`--env`) that a run's config.json records, less the split
+    (which the caller sets); {} for None or a run without any."""
+    overrides = dict(((run or {}).get("hyperparameters") or {}).get("env_overrides") or {})
+    overrides.pop("split", None)
+    return overrides
+
+
 def find_run_config(path: str) -> dict[str, Any] | None:
     """The config.json of the run that `path` (a run, checkpoints, leg or step dir) belongs to."""
     p = os.path.abspath(path)
@@ -876,9 +884,7 @@ def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, 
     if env is None:
         if not task:
             raise ValueError(f"task: no config.json found above {checkpoint}; pass --task")
-        overrides = dict((run.get("hyperparameters") or {}).get("env_overrides") or {})
-        overrides.pop("split", None)
-        env = make_env(task, split=SPLITS[split], **overrides)
+        env = make_env(task, split=SPLITS[split], **run_env_overrides(run))
     policy.check_env(env)
     if baseline_fn is None:
         from baselines.path_planner import make_policy

@@ -16,11 +16,9 @@ import argparse
 import sys
 from typing import Any
 
-
 from baselines.brax_ppo import _env_override
-from baselines.evaluation_stats import add_paired_arguments
 from baselines.controllers import POLICY_HELP, env_overrides_for, parse_policy
-
+from baselines.evaluation_stats import add_paired_arguments
 
 
 def compare(task: str, policy: str, reference: str = "baseline", split: str = "held_out", max_slices: int | None = None,

@@ -28,15 +28,9 @@ def needed_overrides(policies: list[str]) -> dict[str, Any]:
 def checkpoint_overrides(policies: list[str]) -> dict[str, Any]:
     """The `diwbench.make` overrides (less the split) that the checkpoints among `policies` were
     trained with; {} for none; ValueError naming both if two checkpoints differ."""
-    from baselines.brax_ppo import find_run_config
+    from baselines.brax_ppo import find_run_config, run_env_overrides
 
-    found: dict[str, dict[str, Any]] = {}
-    for text in policies:
-        if os.path.isdir(text):
-            run = find_run_config(text) or {}
-            over = dict((run.get("hyperparameters") or {}).get("env_overrides") or {})
-            over.pop("split", None)
-            found[text] = over
+    found = {text: run_env_overrides(find_run_config(text)) for text in policies if os.path.isdir(text)}
     if len({repr(sorted(o.items())) for o in found.values()}) > 1:
         raise ValueError(f"the checkpoints were trained with different env overrides: {found}; pass --env")
     return next(iter(found.values()), {})

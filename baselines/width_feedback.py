@@ -43,10 +43,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from baselines import calibration
-from baselines.path_planner import speed_action
 from diwbench.envs.observation import MASK_FRACTION, PIXELS_KEY, STATE_KEY, VIEW_MM, mask_bounds, view_offsets_mm
 from diwbench.envs.observation import VIEW_PIXELS as PIXELS
-from diwbench.envs.print_env import MAX_SPEED_MM_S, MIN_SPEED_MM_S, action_speed
+from diwbench.envs.print_env import MAX_SPEED_MM_S, MIN_SPEED_MM_S, action_speed, speed_action
 
 DEFAULT_GAIN = 0.5
 DEFAULT_INTEGRAL_GAIN = 0.25  # chosen on 16 training slices (docs/results.md, session 11)
