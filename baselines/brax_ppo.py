@@ -874,7 +874,7 @@ def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, 
     with it the flow-noise draws; one compilation serves both. env, baseline_fn: overrides;
     progress: a progress bar of control steps and finished prints (on `console`); action_scale:
     evaluate with this per-channel scale instead of the run's (`load_policy`)."""
-    from baselines.evaluation_stats import paired_improvement, plot_improvement, summary_title
+    from baselines.evaluation_stats import paired_improvement, paired_slices, plot_improvement, summary_title
 
     if split not in SPLITS:
         raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
@@ -896,30 +896,20 @@ def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, 
     base, pol, wall = print_paired(env, baseline_fn, policy.batched, max_slices, seed, console, progress,
                                    f"[bold]eval[/bold] {task} {SPLITS[split]}: baseline, PPO step {policy.step:,}")
     n = len(base["average_offset_mm"])
-    idx = np.arange(n)
-    improvement = base["average_offset_mm"] - pol["average_offset_mm"]
-    stats = paired_improvement(base["average_offset_mm"], pol["average_offset_mm"])
+    infill = bool(task) and task.lower().startswith("infill") and "height_std_um" in base
+    metrics = ["average_offset_mm"] + [m for m in ("under_mm", "over_mm", "steps", "done", "return", "score") if m in base]
+    metrics += ["height_std_um"] if infill else []
+    stats, improvement, table = paired_slices(base, pol, names=("baseline", "policy"), metrics=metrics)
     result: dict[str, Any] = {
         "task": task, "split": SPLITS[split], "checkpoint": policy.step_dir, "checkpoint_step": policy.step,
         "seed": seed, "n_slices": n, "wall_s": wall, "average_offset": stats,
         "action_scale": None if policy.action_scale is None else policy.action_scale.tolist(),
-        "slices": {
-            "slice_index": idx.tolist(),
-            "baseline_average_offset_mm": base["average_offset_mm"].tolist(),
-            "policy_average_offset_mm": pol["average_offset_mm"].tolist(),
-            "improvement_mm": improvement.tolist(),
-        },
+        "slices": table,
     }
-    for name in ("under_mm", "over_mm", "steps", "done", "return", "score"):
-        if name in base:
-            result["slices"][f"baseline_{name}"] = base[name].tolist()
-            result["slices"][f"policy_{name}"] = pol[name].tolist()
-    if task and task.lower().startswith("infill") and "height_std_um" in base:
-        result["slices"]["baseline_height_std_um"] = base["height_std_um"].tolist()
-        result["slices"]["policy_height_std_um"] = pol["height_std_um"].tolist()
+    if infill:
         result["height_std_um"] = paired_improvement(base["height_std_um"], pol["height_std_um"])
     if png:
-        plot_improvement(improvement, png, labels=[str(i) for i in idx],
+        plot_improvement(improvement, png, labels=[str(i) for i in range(n)],
                          title=summary_title(f"{task} {SPLITS[split]}: baseline - PPO", stats))
         result["png"] = png
     return result
