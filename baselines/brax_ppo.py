@@ -822,9 +822,11 @@ def _write_json(path: str, obj: Any) -> None:
 SPLITS = {"heldout": "held_out", "held_out": "held_out", "held-out": "held_out", "train": "train", "all": "all"}
 
 
+@functools.lru_cache(maxsize=8)
 def paired_policy(baseline_fn: Callable, policy_fn: Callable, n: int) -> Callable:
     """policy_fn(obs, key) -> actions for a batch of 2n envs: rows [0, n) act with the
-    baseline, rows [n, 2n) with the policy (both compute on every row; rows are selected)."""
+    baseline, rows [n, 2n) with the policy (both compute on every row; rows are selected).
+    Cached, so that printing the same pair again (another seed) reuses its compilation."""
     import jax.numpy as jnp
 
     first = jnp.arange(2 * n) < n

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from baselines.evaluation_stats import json_safe, paired_improvement, plot_improvement
+from baselines.evaluation_stats import json_safe, paired_improvement, plot_improvement, plot_improvement_by_seed
 
 
 def test_known_paired_t():
@@ -65,3 +65,11 @@ def test_plot_improvement(tmp_path):
     path = tmp_path / "bars.png"
     plot_improvement([0.1, -0.05, 0.02], str(path), title="t", labels=["a", "b", "c"])
     assert path.stat().st_size > 1000
+
+
+def test_plot_improvement_by_seed(tmp_path):
+    d = np.array([[0.01, -0.02, 0.0], [0.03, 0.01, -0.01]])
+    plot_improvement_by_seed(d, [0, 7], str(tmp_path / "seeds.png"), title="t")
+    assert (tmp_path / "seeds.png").stat().st_size > 3_000
+    with pytest.raises(ValueError, match=r"n_seeds=3"):
+        plot_improvement_by_seed(d, [0, 1, 2], str(tmp_path / "bad.png"))

@@ -94,6 +94,34 @@ def test_compare_bad_input_is_one_line_error(capsys):
     assert "existing checkpoint directory" in " ".join(err.split()) and "Traceback" not in err
 
 
+
+def test_compare_over_seeds_pairs_each_draw_and_pools_them(tmp_path, capsys):
+    """--seeds: a controller against itself ties on every slice of every seed; the seeds draw
+    different noise (the planner's offsets differ); the pooled test covers every pair."""
+    out = tmp_path / "seeds.json"
+    rc = compare_main(["--task", "Outline-Tiny-Noisy-v0", "--split", "all", "--slices", "2", "--seeds", "0,1",
+                       "--policy", "width-feedback:0", "--json", str(out), "--png", str(tmp_path / "seeds.png"),
+                       "--env", "episode_limit=10", "--no-progress"])
+    assert rc == 0
+    r = json.loads(out.read_text())
+    assert r["seeds"] == [0, 1] and r["n_slices"] == 2 and r["slices_improved"] == [0, 0]
+    assert r["pooled"]["n"] == 4 and r["pooled"]["mean_improvement"] == 0.0
+    s0, s1 = r["per_seed"]
+    assert s0["seed"] == 0 and s1["seed"] == 1 and s0["improvement_mm"] == [0.0, 0.0] == s1["improvement_mm"]
+    assert s0["reference_average_offset_mm"] != s1["reference_average_offset_mm"]
+    assert (tmp_path / "seeds.png").stat().st_size > 5_000
+    assert "2 seeds pooled" in " ".join(capsys.readouterr().err.split())
+
+
+def test_compare_bad_seeds_are_one_line_errors(capsys):
+    with pytest.raises(SystemExit) as exit_info:  # argparse: usage and the option named
+        compare_main(["--task", "Outline-Tiny-v0", "--policy", "baseline", "--seeds", "0,x", "--no-progress"])
+    assert exit_info.value.code == 2
+    assert "--seeds: expected comma-separated integers" in capsys.readouterr().err
+    assert compare_main(["--task", "Outline-Tiny-v0", "--policy", "baseline", "--seeds", "1,1", "--no-progress"]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert "seeds must be one or more distinct integers" in err and "Traceback" not in err
+
 def test_a_height_view_thresholded_at_the_coverage_level_gives_the_coverage_width():
     coverage = _view(14, 2)
     height = coverage * 0.55 + 0.01  # bead 0.28 mm high, a 5 um film elsewhere (scale 0.5 mm)
