@@ -898,7 +898,7 @@ def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, 
     base, pol, wall = print_paired(env, baseline_fn, policy.batched, max_slices, seed, console, progress,
                                    f"[bold]eval[/bold] {task} {SPLITS[split]}: baseline, PPO step {policy.step:,}")
     n = len(base["average_offset_mm"])
-    infill = bool(task) and task.lower().startswith("infill") and "height_std_um" in base
+    infill = env.task == "infill" and "height_std_um" in base  # as baselines.compare tells it
     metrics = ["average_offset_mm"] + [m for m in ("under_mm", "over_mm", "steps", "done", "return", "score") if m in base]
     metrics += ["height_std_um"] if infill else []
     stats, improvement, table = paired_slices(base, pol, names=("baseline", "policy"), metrics=metrics)

@@ -24,10 +24,14 @@ from baselines.controllers import POLICY_HELP, env_overrides_for, parse_policy
 from baselines.evaluation_stats import add_paired_arguments
 
 
-def _controllers(task: str, policy: str, reference: str, split: str, max_slices: int | None, env,
-                 env_overrides: dict[str, Any] | None):
-    """(env, env_overrides, (reference_fn, info), (policy_fn, info)) for `compare` and
-    `compare_seeds`: the env the two controllers need (see `compare`) and their policy_fns."""
+def _setup(task: str, policy: str, reference: str, split: str, max_slices: int | None, env,
+           env_overrides: dict[str, Any] | None, console):
+    """(env, reference_fn, policy_fn, console, head) for `compare` and `compare_seeds`: the env
+    the two controllers need (see `compare`), their policy_fns, a console (stderr if None) and
+    `head`, the JSON fields that both results start with."""
+    import jax
+    from rich.console import Console
+
     from baselines.brax_ppo import SPLITS, make_env
 
     if split not in SPLITS:
@@ -36,7 +40,12 @@ def _controllers(task: str, policy: str, reference: str, split: str, max_slices:
         raise ValueError(f"max_slices must be >= 1, got {max_slices}")
     env_overrides = env_overrides_for([reference, policy], env_overrides)
     env = env if env is not None else make_env(task, split=SPLITS[split], **env_overrides)
-    return env, env_overrides, parse_policy(reference, env), parse_policy(policy, env)
+    ref_fn, ref_info = parse_policy(reference, env)
+    pol_fn, pol_info = parse_policy(policy, env)
+    head = {"task": task, "split": SPLITS[split], "env_overrides": dict(env_overrides or {}),
+            "reference": {"name": reference, **ref_info}, "policy": {"name": policy, **pol_info},
+            "device": jax.devices()[0].platform}
+    return env, ref_fn, pol_fn, console or Console(stderr=True), head
 
 
 def compare(task: str, policy: str, reference: str = "baseline", split: str = "held_out", max_slices: int | None = None,
@@ -46,35 +55,23 @@ def compare(task: str, policy: str, reference: str = "baseline", split: str = "h
     env_overrides go to `diwbench.make`; None (the default): those a checkpoint among the two was
     trained with (`--env`, from its config.json, as `brax_ppo eval` does; ValueError if two
     checkpoints differ); what a named controller needs of the env (`needed_overrides`) is added."""
-    import jax
-
-    from baselines.brax_ppo import SPLITS, print_paired
+    from baselines.brax_ppo import print_paired
     from baselines.evaluation_stats import paired_improvement, paired_slices, plot_improvement, summary_title
 
-    env, env_overrides, (ref_fn, ref_info), (pol_fn, pol_info) = _controllers(
-        task, policy, reference, split, max_slices, env, env_overrides)
-    from rich.console import Console
-
-    console = console or Console(stderr=True)
+    env, ref_fn, pol_fn, console, head = _setup(task, policy, reference, split, max_slices, env, env_overrides, console)
     ref, pol, wall = print_paired(env, ref_fn, pol_fn, max_slices, seed, console, progress,
-                                  f"[bold]compare[/bold] {task} {SPLITS[split]}: {reference}, {policy}")
+                                  f"[bold]compare[/bold] {task} {head['split']}: {reference}, {policy}")
     stats, improvement, table = paired_slices(
         ref, pol, metrics=("average_offset_mm", "under_mm", "over_mm", "height_std_um", "steps"))
     n = len(improvement)
-    out: dict[str, Any] = {
-        "task": task, "split": SPLITS[split], "env_overrides": dict(env_overrides or {}), "seed": seed, "n_slices": n, "wall_s": wall,
-        "reference": {"name": reference, **ref_info}, "policy": {"name": policy, **pol_info},
-        "device": jax.devices()[0].platform, "average_offset": stats,
-        "slices": table,
-    }
+    out: dict[str, Any] = {**head, "seed": seed, "n_slices": n, "wall_s": wall, "average_offset": stats, "slices": table}
     if env.task == "infill":
         out["height_std_um"] = paired_improvement(ref["height_std_um"], pol["height_std_um"])
     if png:
         plot_improvement(improvement, png, labels=[str(i) for i in range(n)],
-                         title=summary_title(f"{task} {SPLITS[split]}: {reference} - {policy}", stats))
+                         title=summary_title(f"{task} {head['split']}: {reference} - {policy}", stats))
         out["png"] = png
     return out
-
 
 
 def compare_seeds(task: str, policy: str, reference: str = "baseline", split: str = "held_out",
@@ -83,47 +80,37 @@ def compare_seeds(task: str, policy: str, reference: str = "baseline", split: st
     """`compare` repeated over flow-noise `seeds` (each a paired batch of its own; one
     compilation serves all). One draw's count of improved slices moves by a few slices
     (docs/results.md, session 12), so a claim about the count wants several. Returns per seed
-    the paired statistics and per-slice improvement (mm), the count per seed, and `pooled`:
-    the paired test over every (slice, seed) pair."""
-    import jax
-
-    from baselines.brax_ppo import SPLITS, print_paired
-    from baselines.evaluation_stats import paired_improvement, plot_improvement_by_seed, summary_title
+    the paired statistics and the per-slice table (offsets and improvement, mm), the count per
+    seed, and `pooled`: the paired test over every (slice, seed) pair."""
+    from baselines.brax_ppo import print_paired
+    from baselines.evaluation_stats import paired_improvement, paired_slices, plot_improvement_by_seed, summary_title
 
     seeds = [int(x) for x in seeds]
     if not seeds or len(set(seeds)) != len(seeds):
         raise ValueError(f"seeds must be one or more distinct integers, got {seeds}")
-    env, env_overrides, (ref_fn, ref_info), (pol_fn, pol_info) = _controllers(
-        task, policy, reference, split, max_slices, env, env_overrides)
-    from rich.console import Console
-
-    console = console or Console(stderr=True)
-    per_seed, refs, pols, wall = [], [], [], 0.0
+    env, ref_fn, pol_fn, console, head = _setup(task, policy, reference, split, max_slices, env, env_overrides, console)
+    per_seed, refs, pols, improvements, wall = [], [], [], [], 0.0
     for seed in seeds:
         ref, pol, dt = print_paired(env, ref_fn, pol_fn, max_slices, seed, console, progress,
-                                    f"[bold]compare[/bold] {task} {SPLITS[split]} seed {seed}: {reference}, {policy}")
+                                    f"[bold]compare[/bold] {task} {head['split']} seed {seed}: {reference}, {policy}")
         wall += dt
+        stats, improvement, table = paired_slices(ref, pol, metrics=("average_offset_mm",))
         refs.append(ref["average_offset_mm"])
         pols.append(pol["average_offset_mm"])
-        stats = paired_improvement(refs[-1], pols[-1])
-        per_seed.append({"seed": seed, "average_offset": stats,
-                         "slices_improved": int(np.sum(refs[-1] - pols[-1] > 0)),
-                         "reference_average_offset_mm": refs[-1].tolist(), "policy_average_offset_mm": pols[-1].tolist(),
-                         "improvement_mm": (refs[-1] - pols[-1]).tolist()})
+        improvements.append(improvement)
+        per_seed.append({"seed": seed, "average_offset": stats, "slices_improved": int(np.sum(improvement > 0)), **table})
     pooled = paired_improvement(np.concatenate(refs), np.concatenate(pols))
     out: dict[str, Any] = {
-        "task": task, "split": SPLITS[split], "env_overrides": dict(env_overrides or {}), "seeds": seeds,
-        "n_slices": len(refs[0]), "wall_s": wall,
-        "reference": {"name": reference, **ref_info}, "policy": {"name": policy, **pol_info},
-        "device": jax.devices()[0].platform,
+        **head, "seeds": seeds, "n_slices": len(refs[0]), "wall_s": wall,
         "slices_improved": [r["slices_improved"] for r in per_seed], "pooled": pooled, "per_seed": per_seed,
     }
     if png:
-        plot_improvement_by_seed(np.stack(refs) - np.stack(pols), seeds, png,
-                                 title=summary_title(f"{task} {SPLITS[split]}: {reference} - {policy}, "
+        plot_improvement_by_seed(np.stack(improvements), seeds, png,
+                                 title=summary_title(f"{task} {head['split']}: {reference} - {policy}, "
                                                      f"{len(seeds)} seeds pooled", pooled))
         out["png"] = png
     return out
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m baselines.compare", description=__doc__.splitlines()[0])

@@ -94,7 +94,6 @@ def test_compare_bad_input_is_one_line_error(capsys):
     assert "existing checkpoint directory" in " ".join(err.split()) and "Traceback" not in err
 
 
-
 def test_compare_over_seeds_pairs_each_draw_and_pools_them(tmp_path, capsys):
     """--seeds: a controller against itself ties on every slice of every seed; the seeds draw
     different noise (the planner's offsets differ); the pooled test covers every pair."""
@@ -121,6 +120,7 @@ def test_compare_bad_seeds_are_one_line_errors(capsys):
     assert compare_main(["--task", "Outline-Tiny-v0", "--policy", "baseline", "--seeds", "1,1", "--no-progress"]) == 2
     err = " ".join(capsys.readouterr().err.split())
     assert "seeds must be one or more distinct integers" in err and "Traceback" not in err
+
 
 def test_a_height_view_thresholded_at_the_coverage_level_gives_the_coverage_width():
     coverage = _view(14, 2)
