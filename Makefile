@@ -33,6 +33,7 @@ PPO_ARGS ?=
 proof: $(VENV)/.installed
 	$(PY) -m baselines.brax_ppo --task $(TASK) --num-envs 1024 --anneal-segments 2 --epochs-per-segment 1 \
 		--out $(RUN) --json $(RUN)/train_summary.json $(PPO_ARGS)
+	$(PY) -m baselines.brax_ppo export --checkpoint $(RUN) --json $(RUN)/policy.json
 	$(PY) -m baselines.brax_ppo eval --checkpoint $(RUN) --split heldout \
 		--json $(RUN)/eval_heldout.json --png $(RUN)/eval_heldout.png
 	$(PY) -m diwbench.bench policy --checkpoint $(RUN) --json $(RUN)/latency.json

@@ -3,6 +3,7 @@
     python -m baselines.brax_ppo --task Outline-Noisy-v0 --out runs/outline   # train (default)
     python -m baselines.brax_ppo --out runs/outline --resume                   # continue a run
     python -m baselines.brax_ppo eval --checkpoint runs/outline --split heldout --json e.json --png e.png
+    python -m baselines.brax_ppo export --checkpoint runs/outline             # -> runs/outline/policy.tar.gz
 
 Defaults follow Piovarci et al. 2022: policy and value networks after Mnih et al. 2015
 (conv 32 8x8 stride 4, conv 64 4x4 stride 2, conv 64 3x3 stride 1, no padding, flattened,
@@ -39,6 +40,8 @@ A run directory (--out) holds config.json (hyper-parameters, plan, devices, vers
 progress.csv and TensorBoard event files (tensorboard/), Brax's Orbax checkpoints
 (checkpoints/leg_<first step>/<steps into the leg>/, one per epoch), training_curve.png and
 summary.json. `--resume` continues after the run's last checkpoint with its config.json.
+`export` writes the last policy as one file (`baselines.policy_bundle`), which `eval`,
+`load_policy`, `baselines.compare --policy` and `diwbench.bench policy` take in place of the run.
 
 Every local device is used (Brax's pmap data parallelism over `jax.local_devices()`);
 num_envs and batch_size must be divisible by the device count.
@@ -371,8 +374,9 @@ def run_env_overrides(run: dict[str, Any] | None) -> dict[str, Any]:
     return overrides
 
 
-def find_run_config(path: str) -> dict[str, Any] | None:
-    """The config.json of the run that `path` (a run, checkpoints, leg or step dir) belongs to."""
+def find_run(path: str) -> tuple[str, dict[str, Any]] | None:
+    """(run directory, its config.json) of the run that `path` (a run, checkpoints, leg or step
+    dir) belongs to; None if there is none within four folders up."""
     p = os.path.abspath(path)
     for _ in range(4):
         cand = os.path.join(p, "config.json")
@@ -380,9 +384,20 @@ def find_run_config(path: str) -> dict[str, Any] | None:
             with open(cand) as f:
                 d = json.load(f)
             if "hyperparameters" in d:
-                return d
+                return p, d
         p = os.path.dirname(p)
     return None
+
+
+def find_run_config(path: str) -> dict[str, Any] | None:
+    """The config.json of the run that `path` belongs to: a run directory or a folder inside one
+    (`find_run`), or a policy bundle (`baselines.policy_bundle`); None if it has none."""
+    from baselines import policy_bundle
+
+    if policy_bundle.is_bundle(path):
+        return policy_bundle.read_run_config(path)
+    found = find_run(path)
+    return None if found is None else found[1]
 
 
 class Policy:
@@ -394,13 +409,15 @@ class Policy:
     `ResidualActionWrapper` did in training."""
 
     def __init__(self, infer: Callable, step_dir: str, step: int, observation_size: Any, deterministic: bool,
-                 action_center: Sequence[float] | None = None, action_scale: Sequence[float] | None = None):
+                 action_center: Sequence[float] | None = None, action_scale: Sequence[float] | None = None,
+                 run: dict[str, Any] | None = None):
         import jax
         import jax.numpy as jnp
 
         from diwbench.envs.wrappers import residual_action
 
         self.step_dir, self.step, self.observation_size, self.deterministic = step_dir, step, observation_size, deterministic
+        self.run = run  # the run's config.json (None if it has none): task, env overrides
         self.action_center = None if action_center is None else np.asarray(action_center, np.float32)
         center = 0.0 if action_center is None else jnp.asarray(self.action_center)
         self.action_scale = None if action_scale is None else np.asarray(action_scale, np.float32)
@@ -435,9 +452,20 @@ class Policy:
 
 def load_policy(checkpoint: str, deterministic: bool = True, action_scale: Sequence[float] | None = None) -> Policy:
     """The policy of the last checkpoint under `checkpoint` (run dir, checkpoints dir or a step
-    dir); deterministic = the mode of the action distribution (its mean, or tanh of it).
-    action_scale: (2,) in [0, 1] instead of the run's, a diagnostic (1,0: the policy's speed with
-    the offset on the path; 0,1: its offset at the planner's speed)."""
+    dir), or of a policy bundle file (`export`); deterministic = the mode of the action
+    distribution (its mean, or tanh of it). action_scale: (2,) in [0, 1] instead of the run's, a
+    diagnostic (1,0: the policy's speed with the offset on the path; 0,1: its offset at the
+    planner's speed)."""
+    from baselines import policy_bundle
+
+    if policy_bundle.is_bundle(checkpoint):
+        with policy_bundle.unpacked(checkpoint) as run_dir:
+            policy = load_policy(run_dir, deterministic, action_scale)  # parameters now in memory
+        policy.step_dir = os.path.abspath(checkpoint)
+        return policy
+    if os.path.isfile(checkpoint):
+        raise ValueError(f"checkpoint {checkpoint}: a file that is not a policy bundle (a .tar.gz written by "
+                         "`python -m baselines.brax_ppo export`); give a run directory or a bundle")
     brax_compat.apply()
     step, step_dir = latest_checkpoint(checkpoint)
     run = find_run_config(step_dir)
@@ -453,7 +481,7 @@ def load_policy(checkpoint: str, deterministic: bool = True, action_scale: Seque
         from diwbench.envs.wrappers import checked_action_scale
 
         scale = checked_action_scale(action_scale, 2, "action_scale").tolist()
-    return Policy(infer, step_dir, step, obs_size, deterministic, action_center=center, action_scale=scale)
+    return Policy(infer, step_dir, step, obs_size, deterministic, action_center=center, action_scale=scale, run=run)
 
 
 # --------------------------------------------------------------------------------------------
@@ -881,7 +909,7 @@ def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, 
     if split not in SPLITS:
         raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
     policy = load_policy(checkpoint, deterministic=True, action_scale=action_scale)
-    run = find_run_config(policy.step_dir) or {}
+    run = policy.run or {}
     task = task or run.get("task")
     if env is None:
         if not task:
@@ -953,7 +981,7 @@ def _env_override(text: str) -> tuple[str, Any]:
 def build_parser() -> argparse.ArgumentParser:
     d = PPOConfig(task="")
     parser = argparse.ArgumentParser(prog="python -m baselines.brax_ppo",
-                                     description="Brax PPO baseline: train (default) or eval")
+                                     description="Brax PPO baseline: train (default), eval or export")
     sub = parser.add_subparsers(dest="command")
     t = sub.add_parser("train", help="train a policy (the default command)")
     t.add_argument("--task", help="task id, e.g. Outline-Noisy-v0 (required unless --resume)")
@@ -1001,7 +1029,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="an override for diwbench.make (JSON value), repeatable")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     e = sub.add_parser("eval", help="held-out evaluation against the path-planner baseline")
-    e.add_argument("--checkpoint", required=True, help="run dir, checkpoints dir or a checkpoint step dir")
+    e.add_argument("--checkpoint", required=True, help="run dir, checkpoints dir, a checkpoint step dir or a policy bundle")
     e.add_argument("--split", default="heldout", choices=sorted(SPLITS))
     e.add_argument("--task", help="task id (default: the run's)")
     e.add_argument("--slices", type=int, help="evaluate only the first N slices of the split")
@@ -1014,13 +1042,17 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--json", metavar="OUT")
     e.add_argument("--png", metavar="OUT", help="bar chart of the improvement per slice")
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
+    x = sub.add_parser("export", help="write the last policy of a run as one file (baselines.policy_bundle)")
+    x.add_argument("--checkpoint", required=True, help="run dir, checkpoints dir or a checkpoint step dir")
+    x.add_argument("--out", help="bundle file to write (default <run>/policy.tar.gz)")
+    x.add_argument("--json", metavar="OUT", help="also write the summary (path, bytes, sha256, step) here")
     return parser
 
 
 def parse_args(argv: list[str]) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
     """Parse the command line; `train` is the subcommand when none is named."""
     argv = list(argv)
-    if not argv or argv[0] not in ("train", "eval", "-h", "--help"):
+    if not argv or argv[0] not in ("train", "eval", "export", "-h", "--help"):
         argv = ["train"] + argv
     parser = build_parser()
     return parser, parser.parse_args(argv)
@@ -1045,6 +1077,10 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         result = evaluate(args.checkpoint, split=args.split, task=args.task, max_slices=args.slices,
                           seed=args.seed, png=args.png, baseline_fn=baseline_fn, progress=not args.no_progress,
                           action_scale=args.action_scale)
+    elif args.command == "export":
+        from baselines import policy_bundle
+
+        result = policy_bundle.export(args.checkpoint, args.out)
     else:
         if not args.task and not args.resume:
             parser.error("--task is required (unless --resume)")

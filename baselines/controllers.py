@@ -6,7 +6,8 @@ baselines.compare`): each POLICY string gives a batched policy_fn(obs, key) -> a
     width-feedback[:GAIN]         the width-feedback reference (baselines.width_feedback)
     width-integral[:GAIN]         its integral form, which reads the last action (needs the env's
                                   observe_action; `needed_overrides` says so to the tools)
-    DIR                           a checkpoint of `python -m baselines.brax_ppo`
+    DIR | BUNDLE                  a run directory of `python -m baselines.brax_ppo`, or its
+                                  exported policy file (`brax_ppo export`, baselines.policy_bundle)
 """
 
 from __future__ import annotations
@@ -14,7 +15,15 @@ from __future__ import annotations
 import os
 from typing import Any, Callable
 
-POLICY_HELP = "baseline | constant:SPEED,OFFSET | width-feedback[:GAIN] | width-integral[:GAIN] | CHECKPOINT_DIR"
+POLICY_HELP = ("baseline | constant:SPEED,OFFSET | width-feedback[:GAIN] | width-integral[:GAIN] | CHECKPOINT_DIR "
+               "| POLICY_BUNDLE")
+
+
+def is_checkpoint(text: str) -> bool:
+    """True if the POLICY string names a PPO run directory or an exported policy bundle file."""
+    from baselines import policy_bundle
+
+    return os.path.isdir(text) or policy_bundle.is_bundle(text)
 
 
 def needed_overrides(policies: list[str]) -> dict[str, Any]:
@@ -30,7 +39,7 @@ def checkpoint_overrides(policies: list[str]) -> dict[str, Any]:
     trained with; {} for none; ValueError naming both if two checkpoints differ."""
     from baselines.brax_ppo import find_run_config, run_env_overrides
 
-    found = {text: run_env_overrides(find_run_config(text)) for text in policies if os.path.isdir(text)}
+    found = {text: run_env_overrides(find_run_config(text)) for text in policies if is_checkpoint(text)}
     if len({repr(sorted(o.items())) for o in found.values()}) > 1:
         raise ValueError(f"the checkpoints were trained with different env overrides: {found}; pass --env")
     return next(iter(found.values()), {})
@@ -76,7 +85,7 @@ def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
 
         gain = _gain(text, width_feedback.DEFAULT_INTEGRAL_GAIN)
         return width_feedback.make_integral_policy(env, gain), {"policy": "width-integral", "gain": gain}
-    if os.path.isdir(text):
+    if is_checkpoint(text):
         import jax
 
         from baselines.brax_ppo import load_policy
@@ -87,4 +96,4 @@ def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
         return ((lambda obs, key=None: policy.batched(obs, key0 if key is None else key)),
                 {"policy": "checkpoint", "checkpoint": os.path.abspath(text)})
     raise ValueError(f"policy {text!r}: expected baseline, constant:SPEED,OFFSET, width-feedback[:GAIN], "
-                     "width-integral[:GAIN] or an existing checkpoint directory")
+                     "width-integral[:GAIN], an existing checkpoint directory or a policy bundle file")

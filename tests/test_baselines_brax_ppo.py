@@ -1,5 +1,6 @@
 """baselines.brax_ppo: annealing plan, config checks, a tiny end-to-end run on Outline-Tiny-v0
-(train, checkpoint round trip, eval on two slices, policy latency benchmark), and a two-device
+(train, checkpoint round trip, eval on two slices, policy latency benchmark, the exported
+policy bundle), and a two-device
 run with resume on a small fake pixel env (in a subprocess, so that XLA can be told to make two
 host devices before jax starts)."""
 
@@ -416,6 +417,107 @@ def test_policy_latency_benchmark(tiny_run):
     res = bench_policy.run(argparse.Namespace(checkpoint=out, repeats=20, warmup=2, stochastic=False, json=None))
     assert res["benchmark"] == "policy" and res["checkpoint_step"] == 128
     assert 0 < res["p50_ms"] <= res["p99_ms"] and res["device_only"]["calls"] == 20
+
+
+# policy bundle (brax_ppo export) ---------------------------------------------------------------
+
+
+def _dir_bytes(path: str) -> int:
+    return sum(os.path.getsize(os.path.join(r, f)) for r, _, fs in os.walk(path) for f in fs)
+
+
+def test_exported_bundle_acts_as_the_run(tiny_run, tmp_path):
+    """One file that loads to the run's actions, config and step, and does without the value
+    network; every tool that takes a run takes it."""
+    import tarfile
+
+    from baselines import controllers, policy_bundle
+    from diwbench.bench import policy as bench_policy
+
+    out, cfg, summary, _ = tiny_run
+    path = str(tmp_path / "tiny.policy.tar.gz")
+    rc = brax_ppo.main(["export", "--checkpoint", out, "--out", path, "--json", str(tmp_path / "x.json")])
+    assert rc == 0
+    info = json.load(open(tmp_path / "x.json"))
+    assert info["bundle"] == path and info["step"] == 128 and info["bytes"] == os.path.getsize(path)
+    assert len(info["sha256"]) == 64 and info["task"] == "Outline-Tiny-v0"
+    with tarfile.open(path) as tar:
+        names = tar.getnames()
+    assert "diwbench_policy.json" in names and "config.json" in names
+    assert any(n.endswith("/000000000128/ppo_network_config.json") for n in names), names
+    assert not any(n.endswith(".partial") for n in os.listdir(tmp_path))
+    # the value network is left out: the bundle is smaller than the checkpoint it came from
+    assert os.path.getsize(path) < 0.75 * _dir_bytes(summary["checkpoint"])
+
+    from_run, from_file = brax_ppo.load_policy(out), brax_ppo.load_policy(path)
+    assert from_file.step == 128 and from_file.step_dir == path
+    assert from_file.run == from_run.run and from_file.observation_size == from_run.observation_size
+    np.testing.assert_allclose(from_file.action_center, from_run.action_center)
+    obs = {"pixels/view": jax.random.uniform(jax.random.PRNGKey(7), (3, 84, 84, 3))}
+    key = jax.random.PRNGKey(0)
+    np.testing.assert_array_equal(np.asarray(from_file.batched(obs, key)), np.asarray(from_run.batched(obs, key)))
+    single = jax.tree_util.tree_map(lambda x: np.asarray(x[0]), obs)
+    np.testing.assert_array_equal(np.asarray(from_file(single)), np.asarray(from_run(single)))
+
+    # the tools: controller strings, the env overrides the run was trained with, the latency bench
+    assert controllers.is_checkpoint(path) and not controllers.is_checkpoint(str(tmp_path / "x.json"))
+    assert controllers.checkpoint_overrides([path]) == brax_ppo.run_env_overrides(from_run.run)
+    assert brax_ppo.run_env_overrides(from_run.run)["pool_size"] == 64
+    res = bench_policy.run(argparse.Namespace(checkpoint=path, repeats=5, warmup=1, stochastic=False, json=None))
+    assert res["checkpoint"] == path and res["checkpoint_step"] == 128
+    # the default name sits in the run directory
+    default = policy_bundle.export(out)
+    assert default["bundle"] == os.path.join(out, "policy.tar.gz") and os.path.isfile(default["bundle"])
+    os.remove(default["bundle"])
+
+
+def test_bundle_errors_name_the_file(tiny_run, tmp_path):
+    import io
+    import tarfile
+
+    from baselines import policy_bundle
+
+    out, _, _, _ = tiny_run
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(ValueError, match="no Brax PPO checkpoint"):
+        policy_bundle.export(str(empty))
+    with pytest.raises(ValueError, match="folder does not exist"):
+        policy_bundle.export(out, str(tmp_path / "missing" / "p.tar.gz"))
+    text = tmp_path / "notes.txt"
+    text.write_text("not an archive")
+    with pytest.raises(ValueError, match=r"notes.txt: a file that is not a policy bundle"):
+        brax_ppo.load_policy(str(text))
+    # a tar archive without the manifest, and one of another format version
+    stray = tmp_path / "stray.tar.gz"
+    with tarfile.open(stray, "w:gz") as tar:
+        data = b"{}"
+        info = tarfile.TarInfo("config.json")
+        info.size = len(data)
+        tar.addfile(info, io.BytesIO(data))
+    with pytest.raises(ValueError, match=r"stray.tar.gz: no diwbench_policy.json"):
+        brax_ppo.load_policy(str(stray))
+    good = policy_bundle.export(out, str(tmp_path / "good.tar.gz"))["bundle"]
+    future = tmp_path / "future.tar.gz"
+    with tarfile.open(good) as src, tarfile.open(future, "w:gz") as dst:
+        for member in src.getmembers():
+            f = src.extractfile(member) if member.isfile() else None
+            if member.name == "diwbench_policy.json":
+                manifest = json.load(f)
+                manifest["version"] = 99
+                data = json.dumps(manifest).encode()
+                member.size, f = len(data), io.BytesIO(data)
+            dst.addfile(member, f)
+    with pytest.raises(ValueError, match=r"future.tar.gz: format version 99"):
+        brax_ppo.load_policy(str(future))
+    # a bundle cut short in transfer
+    cut = tmp_path / "cut.tar.gz"
+    cut.write_bytes(open(good, "rb").read()[: os.path.getsize(good) // 2])
+    with pytest.raises(ValueError, match=r"cut.tar.gz: "):
+        brax_ppo.load_policy(str(cut))
+    assert brax_ppo.main(["export", "--checkpoint", str(empty)]) == 2
+    with pytest.raises(ValueError, match="already a policy bundle"):
+        policy_bundle.export(good)
 
 
 # two devices, resume (fake env) ----------------------------------------------------------------

@@ -20,7 +20,8 @@ from diwbench.bench.common import device_info
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", required=True,
-                        help="PPO run dir, its checkpoints/ dir or a checkpoint step dir (the latest is used)")
+                        help="PPO run dir, its checkpoints/ dir, a checkpoint step dir (the latest is used) or a "
+                             "policy bundle (brax_ppo export)")
     parser.add_argument("--repeats", type=int, default=1000, help="timed calls (default 1000)")
     parser.add_argument("--warmup", type=int, default=20, help="untimed calls first (default 20)")
     parser.add_argument("--stochastic", action="store_true", help="sample the action instead of its mode")

@@ -1,0 +1,163 @@
+"""A trained PPO policy as one file, for deployment and for moving it between machines.
+
+    python -m baselines.brax_ppo export --checkpoint runs/outline            # -> runs/outline/policy.tar.gz
+    python -m baselines.brax_ppo eval --checkpoint runs/outline/policy.tar.gz --split heldout
+
+A run directory holds an Orbax checkpoint per epoch, each with the value network and nested
+four folders deep; a printer's controller, a leaderboard entry or a copy to another machine
+needs only the last policy. A bundle is a gzip-compressed tar archive of:
+
+    diwbench_policy.json                          format name and version, task, step, source
+    config.json                                   the run's config.json (env overrides, action
+                                                  centre and scale, observation size)
+    checkpoints/leg_<first step>/<steps into leg>/  a Brax PPO checkpoint of the last step with the
+                                                  normaliser and policy parameters only, and its
+                                                  ppo_network_config.json
+
+so that, unpacked, it is a run directory that `brax_ppo.load_policy` reads as any other. The
+value network is left out: inference does not use it (Brax's inference function reads params
+0 and 1), and it halves the file (the default network: 6.1 MB against a 12.3 MB checkpoint).
+A bundle cannot resume training; the run directory can.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import os
+import shutil
+import tarfile
+import tempfile
+import zlib
+from typing import Any, Iterator
+
+FORMAT = "diwbench-policy"
+VERSION = 1
+MANIFEST = "diwbench_policy.json"
+DEFAULT_NAME = "policy.tar.gz"
+
+
+def is_bundle(path: str) -> bool:
+    """True if `path` is a file that is a tar archive (a bundle, or a broken one: `read_manifest`
+    says which)."""
+    return os.path.isfile(path) and tarfile.is_tarfile(path)
+
+
+_DAMAGED = (tarfile.TarError, OSError, EOFError, zlib.error)  # what a cut or corrupt archive raises
+
+
+def _open(path: str) -> tarfile.TarFile:
+    try:
+        return tarfile.open(path, "r:*")
+    except _DAMAGED as err:
+        raise ValueError(f"policy bundle {path}: not a readable tar archive ({err})") from None
+
+
+def _read_member_json(tar: tarfile.TarFile, name: str, path: str) -> dict[str, Any]:
+    try:
+        f = tar.extractfile(name)
+    except KeyError:
+        f = None
+    except _DAMAGED as err:  # looking a name up reads the archive up to it, or to its end
+        raise ValueError(f"policy bundle {path}: damaged archive ({err})") from None
+    if f is None:
+        raise ValueError(f"policy bundle {path}: no {name} in the archive (export it with "
+                         f"`python -m baselines.brax_ppo export`)")
+    try:
+        return json.load(f)
+    except _DAMAGED as err:
+        raise ValueError(f"policy bundle {path}: damaged archive ({err})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(f"policy bundle {path}: {name} is not valid JSON ({err})") from None
+
+
+def read_manifest(path: str) -> dict[str, Any]:
+    """The bundle's diwbench_policy.json; ValueError naming the file if it is not a bundle of a
+    format this version reads."""
+    with _open(path) as tar:
+        manifest = _read_member_json(tar, MANIFEST, path)
+    if manifest.get("format") != FORMAT:
+        raise ValueError(f"policy bundle {path}: {MANIFEST} has format {manifest.get('format')!r}, "
+                         f"expected {FORMAT!r}")
+    if manifest.get("version") != VERSION:
+        raise ValueError(f"policy bundle {path}: format version {manifest.get('version')!r}, this diwbench "
+                         f"reads version {VERSION}")
+    return manifest
+
+
+def read_run_config(path: str) -> dict[str, Any] | None:
+    """The run config.json stored in the bundle at `path` (without unpacking the parameters)."""
+    read_manifest(path)
+    with _open(path) as tar:
+        return _read_member_json(tar, "config.json", path)
+
+
+@contextlib.contextmanager
+def unpacked(path: str) -> Iterator[str]:
+    """The bundle unpacked into a temporary run directory (removed on exit); ValueError naming
+    the file if it is not a bundle or is damaged."""
+    read_manifest(path)
+    with tempfile.TemporaryDirectory(prefix="diwbench_policy_") as tmp:
+        with _open(path) as tar:
+            try:
+                # the "data" filter refuses absolute paths, links out of the folder and devices
+                tar.extractall(tmp, filter="data")
+            except _DAMAGED as err:
+                raise ValueError(f"policy bundle {path}: damaged archive ({err})") from None
+        yield tmp
+
+
+def export(checkpoint: str, out: str | None = None) -> dict[str, Any]:
+    """Write the last checkpoint under `checkpoint` (a run directory, or a folder inside one) as
+    a bundle at `out` (default <run>/policy.tar.gz); returns {bundle, bytes, sha256, step, task,
+    source}. ValueError naming the path when it holds no checkpoint or no run config.json.
+
+    The archive is written next to `out` under a temporary name and renamed into place, so an
+    interrupted export never leaves a partial bundle under the final name."""
+    from brax.training import checkpoint as brax_checkpoint
+    from orbax import checkpoint as ocp
+    from flax.training import orbax_utils
+
+    from baselines import brax_ppo
+
+    if is_bundle(checkpoint):
+        raise ValueError(f"checkpoint {checkpoint}: already a policy bundle")
+    step, step_dir = brax_ppo.latest_checkpoint(checkpoint)
+    found = brax_ppo.find_run(step_dir)
+    if found is None:
+        raise ValueError(f"checkpoint: no run config.json above {step_dir}; a bundle needs the run's config "
+                         f"(env overrides, action centre and scale)")
+    run_dir, run = found
+    if out is None:
+        out = os.path.join(run_dir, DEFAULT_NAME)
+    out = os.path.abspath(out)
+    if not os.path.isdir(os.path.dirname(out)):
+        raise ValueError(f"--out {out}: its folder does not exist")
+    params = brax_checkpoint.load(step_dir)
+    rel = os.path.relpath(step_dir, run_dir)
+    with tempfile.TemporaryDirectory(prefix="diwbench_export_") as tmp:
+        dst = os.path.join(tmp, rel)
+        os.makedirs(os.path.dirname(dst))
+        policy_only = [params[0], params[1]]  # normaliser, policy: what inference reads
+        ocp.PyTreeCheckpointer().save(os.path.abspath(dst), policy_only,
+                                      save_args=orbax_utils.save_args_from_target(policy_only))
+        shutil.copy2(os.path.join(step_dir, brax_ppo._CKPT_CONFIG), os.path.join(dst, brax_ppo._CKPT_CONFIG))
+        manifest = {"format": FORMAT, "version": VERSION, "task": run.get("task"), "step": step,
+                    "source": os.path.abspath(step_dir), "checkpoint": rel, "value_network": False}
+        partial = out + ".partial"
+        with tarfile.open(partial, "w:gz") as tar:
+            for name, obj in ((MANIFEST, manifest), ("config.json", run)):
+                data = json.dumps(obj, indent=2).encode()
+                info = tarfile.TarInfo(name)
+                info.size, info.mode = len(data), 0o644
+                tar.addfile(info, io.BytesIO(data))
+            tar.add(os.path.join(tmp, "checkpoints"), arcname="checkpoints")
+        os.replace(partial, out)
+    digest = hashlib.sha256()
+    with open(out, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return {"bundle": out, "bytes": os.path.getsize(out), "sha256": digest.hexdigest(), "step": step,
+            "task": run.get("task"), "source": os.path.abspath(step_dir)}
