@@ -110,10 +110,12 @@ def plot_improvement(improvement_mm: Sequence[float], path: str, title: str = ""
 
 
 
-def plot_improvement_by_seed(improvement_mm, seeds: Sequence[int], path: str, title: str = "") -> None:
-    """Heat map of the per-slice improvement (mm), (n_seeds, n_slices), one row per flow-noise
-    seed, blue where the controller printed better and red where worse, lost slices marked
-    with x; each row's label gives its count of improved slices. PNG."""
+def plot_improvement_by_seed(improvement_mm, seeds: Sequence, path: str, title: str = "",
+                             row_name: str = "seed") -> None:
+    """Heat map of the per-slice improvement (mm), (n_rows, n_slices), one row per flow-noise
+    seed (or per value of another setting, named by `row_name`: "v (mm/s)"), blue where the
+    controller printed better and red where worse, lost slices marked with x; each row's label
+    gives its count of improved slices. PNG."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -121,7 +123,8 @@ def plot_improvement_by_seed(improvement_mm, seeds: Sequence[int], path: str, ti
 
     d = np.asarray(improvement_mm, dtype=np.float64)
     if d.ndim != 2 or d.shape[0] != len(seeds):
-        raise ValueError(f"improvement_mm must be (n_seeds={len(seeds)}, n_slices), got shape {d.shape}")
+        raise ValueError(f"improvement_mm must be (n_rows={len(seeds)}, n_slices), one row per {row_name}, "
+                         f"got shape {d.shape}")
     lim = float(np.abs(d).max()) or 1.0
     fig, ax = plt.subplots(figsize=(max(6.0, 0.35 * d.shape[1] + 2.5), 0.4 * d.shape[0] + 1.6), dpi=120)
     im = ax.imshow(d, cmap="RdBu", vmin=-lim, vmax=lim, aspect="auto")
@@ -129,7 +132,7 @@ def plot_improvement_by_seed(improvement_mm, seeds: Sequence[int], path: str, ti
         if v <= 0 and d.shape[1] <= 60:
             ax.text(j, i, "x", ha="center", va="center", fontsize=7)
     ax.set_yticks(np.arange(d.shape[0]))
-    ax.set_yticklabels([f"seed {s}: {int(np.sum(row > 0))}/{row.size}" for s, row in zip(seeds, d)], fontsize=7)
+    ax.set_yticklabels([f"{row_name} {s:g}: {int(np.sum(row > 0))}/{row.size}" for s, row in zip(seeds, d)], fontsize=7)
     if d.shape[1] <= 40:
         ax.set_xticks(np.arange(d.shape[1]))
     ax.set_xlabel("slice")

@@ -10,10 +10,14 @@ beads already laid, so this bounds what speed feedback on flow noise can gain on
 is a diagnostic of the simulator, not a controller for a printer.
 
     python -m baselines.flow_oracle --task Outline-Noisy-v0 --speed 1.27 --json out.json --png out.png
+    python -m baselines.flow_oracle --task Outline-Noisy-v0 --speeds 1.1,1.2,1.27,1.35,1.45 --png sweep.png
 
 prints every slice of the split with the calibrated path planner and with the oracle, under the
 same flow-noise draws (the episode key of slice i is fold_in(PRNGKey(seed), i) in both
 batches, as in `brax_ppo eval`), and reports the paired improvement (planner minus oracle).
+With `--speeds` it prints the oracle at each speed against one print of the planner and
+reports, per slice, the speed that gains most: how many slices a controller that cancels the
+flow and also sets its speed by the slice could win, at best.
 
 It is our own because it reads the env's noise state inside a step, which no library does.
 """
@@ -31,15 +35,20 @@ import numpy as np
 from diwbench.envs.print_env import MAX_SPEED_MM_S, MIN_SPEED_MM_S, STEP_MM, speed_action
 
 
+def checked_speed(speed_mm_s: float) -> float:
+    """`speed_mm_s` as a float; ValueError unless it lies in the env's speed range (mm/s)."""
+    if not MIN_SPEED_MM_S <= float(speed_mm_s) <= MAX_SPEED_MM_S:
+        raise ValueError(f"speed_mm_s must be in [{MIN_SPEED_MM_S}, {MAX_SPEED_MM_S}] mm/s, got {speed_mm_s}")
+    return float(speed_mm_s)
+
+
 class FlowOracleEnv:
     """`env` whose step ignores the action given and commands speed_mm_s * (this step's flow
     factor), offset 0. Everything else is `env`'s (attribute access is passed through)."""
 
     def __init__(self, env, speed_mm_s: float):
-        if not MIN_SPEED_MM_S <= float(speed_mm_s) <= MAX_SPEED_MM_S:
-            raise ValueError(f"speed_mm_s must be in [{MIN_SPEED_MM_S}, {MAX_SPEED_MM_S}] mm/s, got {speed_mm_s}")
         self._env = env
-        self.speed_mm_s = float(speed_mm_s)
+        self.speed_mm_s = checked_speed(speed_mm_s)
 
     def __getattr__(self, name):
         return getattr(self._env, name)
@@ -58,16 +67,11 @@ class FlowOracleEnv:
         return self._env.step(state, self.oracle_action(state))
 
 
-def compare_with_planner(task: str, speed_mm_s: float, split: str = "held_out", max_slices: int | None = None,
-                         seed: int = 0, png: str | None = None, console=None, progress: bool = True,
-                         env_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The planner and the flow oracle on `split` of `task`, paired by slice (module doc)."""
-    from rich.console import Console
-
-    from baselines import calibration, path_planner
+def _setup(task: str, split: str, max_slices: int | None, env_overrides: dict[str, Any] | None):
+    """(env, slice indices, the calibrated planner's policy_fn) of a noisy task's split; ValueError
+    naming the argument otherwise."""
+    from baselines import path_planner
     from baselines.brax_ppo import SPLITS, make_env
-    from baselines.evaluation_stats import paired_slices, plot_improvement, summary_title
-    from diwbench.evaluate import print_slices, progress_bar
 
     if split not in SPLITS:
         raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
@@ -76,23 +80,50 @@ def compare_with_planner(task: str, speed_mm_s: float, split: str = "held_out", 
     env = make_env(task, split=SPLITS[split], **(env_overrides or {}))
     if env.noise_amplitude == 0:
         raise ValueError(f"task {task!r} has no flow noise (noise = 0): the oracle is the constant speed")
+    n = int(env.n_slices) if max_slices is None else min(int(env.n_slices), max_slices)
+    return env, np.arange(n), path_planner.make_policy(env)
+
+
+def _print(env, policy_fn, idx, seed: int, console, progress: bool, label: str) -> dict[str, np.ndarray]:
+    """Every slice of `idx` printed by `env` (the env itself or a FlowOracleEnv) with policy_fn,
+    the episode key of slice i fold_in(PRNGKey(seed), i); per-slice metrics (n,)."""
+    from diwbench.evaluate import print_slices, progress_bar
+
+    console.print(label)
+    with progress_bar(console, int(env.episode_limit), len(idx), enabled=progress) as on_chunk:
+        res = print_slices(env, policy_fn, idx, jax.random.PRNGKey(seed), on_chunk=on_chunk)
+    return {k: np.asarray(res[k]) for k in ("average_offset_mm", "under_mm", "over_mm", "steps", "done")}
+
+
+def _head(task: str, env, split: str, seed: int, n: int, env_overrides) -> dict[str, Any]:
+    """The keys that open both results: what was printed, with which planner, where."""
+    from baselines import calibration
+
+    return {"task": task, "split": split, "seed": seed, "n_slices": n,
+            "env_overrides": dict(env_overrides or {}), "planner_speed_mm_s": calibration.speed_for(env),
+            "device": jax.devices()[0].platform}
+
+
+def compare_with_planner(task: str, speed_mm_s: float, split: str = "held_out", max_slices: int | None = None,
+                         seed: int = 0, png: str | None = None, console=None, progress: bool = True,
+                         env_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The planner and the flow oracle on `split` of `task`, paired by slice (module doc)."""
+    from rich.console import Console
+
+    from baselines.brax_ppo import SPLITS
+    from baselines.evaluation_stats import paired_slices, plot_improvement, summary_title
+
+    env, idx, planner = _setup(task, split, max_slices, env_overrides)
     oracle = FlowOracleEnv(env, speed_mm_s)
     console = console or Console(stderr=True)
-    n = int(env.n_slices) if max_slices is None else min(int(env.n_slices), max_slices)
-    idx = np.arange(n)
-    planner = path_planner.make_policy(env)
     out: dict[str, Any] = {}
-    for name, e, fn in (("planner", env, planner), ("oracle", oracle, planner)):  # the oracle ignores fn
-        console.print(f"[bold]flow oracle[/bold] {task} {SPLITS[split]}: {name}, {n} slices")
-        with progress_bar(console, int(env.episode_limit), n, enabled=progress) as on_chunk:
-            res = print_slices(e, fn, idx, jax.random.PRNGKey(seed), on_chunk=on_chunk)
-        out[name] = {k: np.asarray(res[k]) for k in ("average_offset_mm", "under_mm", "over_mm", "steps", "done")}
+    for name, e in (("planner", env), ("oracle", oracle)):  # the oracle ignores the planner's actions
+        out[name] = _print(e, planner, idx, seed, console, progress,
+                           f"[bold]flow oracle[/bold] {task} {SPLITS[split]}: {name}, {len(idx)} slices")
     stats, improvement, table = paired_slices(out["planner"], out["oracle"], names=("planner", "oracle"))
     result: dict[str, Any] = {
-        "task": task, "split": SPLITS[split], "seed": seed, "n_slices": n, "env_overrides": dict(env_overrides or {}),
-        "oracle_speed_mm_s": speed_mm_s, "planner_speed_mm_s": calibration.speed_for(env),
-        "device": jax.devices()[0].platform, "average_offset": stats,
-        "slices": table,
+        **_head(task, env, SPLITS[split], seed, len(idx), env_overrides),
+        "oracle_speed_mm_s": speed_mm_s, "average_offset": stats, "slices": table,
     }
     if png:
         plot_improvement(improvement, png, labels=[str(i) for i in idx],
@@ -101,13 +132,83 @@ def compare_with_planner(task: str, speed_mm_s: float, split: str = "held_out", 
     return result
 
 
+def sweep_speeds(task: str, speeds_mm_s: list[float], split: str = "held_out", max_slices: int | None = None,
+                 seed: int = 0, png: str | None = None, console=None, progress: bool = True,
+                 env_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The planner once and the flow oracle at each speed of `speeds_mm_s` (mm/s at flow factor
+    1), each paired with the planner by slice under the same draws.
+
+    Per speed: the paired statistics and the slices it improves. Per slice: the speed that
+    improves it most and by how much, and over all slices how many some speed improves. That
+    count is a ceiling for a controller that cancels the flow and also sets its speed by the
+    slice (its geometry); an optimistic one, since the speed is picked on the same draws that
+    score it. `improvement_mm` in the result is (n_speeds, n_slices)."""
+    from rich.console import Console
+
+    from baselines.brax_ppo import SPLITS
+    from baselines.evaluation_stats import paired_improvement, plot_improvement_by_seed, summary_title
+
+    speeds = [checked_speed(v) for v in speeds_mm_s]  # every speed checked before any printing
+    if not speeds or len(set(speeds)) != len(speeds):
+        raise ValueError(f"speeds must be one or more different speeds (mm/s), got {speeds_mm_s}")
+    env, idx, planner = _setup(task, split, max_slices, env_overrides)
+    console = console or Console(stderr=True)
+    label = f"[bold]flow oracle[/bold] {task} {SPLITS[split]}"
+    base = _print(env, planner, idx, seed, console, progress, f"{label}: planner, {len(idx)} slices")
+    offsets, per_speed = [], []
+    for v in speeds:
+        res = _print(FlowOracleEnv(env, v), planner, idx, seed, console, progress,
+                     f"{label}: oracle at {v:g} mm/s, {len(idx)} slices")
+        stats = paired_improvement(base["average_offset_mm"], res["average_offset_mm"])
+        offsets.append(res["average_offset_mm"])
+        d = base["average_offset_mm"] - res["average_offset_mm"]
+        per_speed.append({"speed_mm_s": v, "average_offset": stats, "n_improved": int(np.sum(d > 0)),
+                          "slices_lost": [int(i) for i in idx[d <= 0]]})
+    improvement = base["average_offset_mm"][None, :] - np.stack(offsets)
+    best = np.argmax(improvement, axis=0)
+    best_gain = improvement[best, np.arange(len(idx))]
+    result: dict[str, Any] = {
+        **_head(task, env, SPLITS[split], seed, len(idx), env_overrides),
+        "speeds_mm_s": speeds, "per_speed": per_speed,
+        "best_per_slice": {"n_improved": int(np.sum(best_gain > 0)), "n": len(idx),
+                           "mean_improvement_mm": float(best_gain.mean()),
+                           "slices_lost": [int(i) for i in idx[best_gain <= 0]],
+                           "note": "each slice at the speed that improves it most, picked on the draws that "
+                                   "score it: an optimistic ceiling"},
+        "slices": {"slice_index": idx.tolist(), "planner_average_offset_mm": base["average_offset_mm"].tolist(),
+                   "planner_under_mm": base["under_mm"].tolist(), "planner_over_mm": base["over_mm"].tolist(),
+                   "oracle_average_offset_mm": np.stack(offsets).tolist(), "improvement_mm": improvement.tolist(),
+                   "best_speed_mm_s": [speeds[int(k)] for k in best], "best_improvement_mm": best_gain.tolist()},
+    }
+    if png:
+        top = max(per_speed, key=lambda r: r["n_improved"])
+        plot_improvement_by_seed(improvement, speeds, png, row_name="v (mm/s)", title=summary_title(
+            f"{task} {SPLITS[split]}, seed {seed}: planner - flow oracle at each speed; best single speed "
+            f"{top['speed_mm_s']:g} mm/s ({top['n_improved']}/{len(idx)}), best per slice "
+            f"{result['best_per_slice']['n_improved']}/{len(idx)}", top["average_offset"]))
+        result["png"] = png
+    return result
+
+
+def _speeds(text: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected speeds in mm/s separated by commas, e.g. 1.1,1.27,1.45; "
+                                         f"got {text!r}") from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     from baselines.brax_ppo import _env_override
     from baselines.evaluation_stats import add_paired_arguments
 
     p = argparse.ArgumentParser(prog="python -m baselines.flow_oracle", description=__doc__.splitlines()[0])
     p.add_argument("--task", required=True, help="a task id with flow noise, e.g. Outline-Noisy-v0")
-    p.add_argument("--speed", type=float, required=True, metavar="MM_S", help="speed at flow factor 1 (mm/s)")
+    speed = p.add_mutually_exclusive_group(required=True)
+    speed.add_argument("--speed", type=float, metavar="MM_S", help="speed at flow factor 1 (mm/s)")
+    speed.add_argument("--speeds", type=_speeds, metavar="V1,V2,...",
+                       help="the oracle at each of these speeds (mm/s), the planner printed once; per slice the "
+                            "best of them (heat map with --png)")
     add_paired_arguments(p)
     p.add_argument("--env", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
                    help="an override for diwbench.make (JSON value), repeatable")
@@ -122,12 +223,23 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     console = Console(stderr=True)
     try:
-        out = compare_with_planner(args.task, args.speed, args.split, args.slices, args.seed, args.png,
-                                   console=console, progress=not args.no_progress, env_overrides=dict(args.env))
+        if args.speeds is not None:
+            out = sweep_speeds(args.task, args.speeds, args.split, args.slices, args.seed, args.png,
+                               console=console, progress=not args.no_progress, env_overrides=dict(args.env))
+        else:
+            out = compare_with_planner(args.task, args.speed, args.split, args.slices, args.seed, args.png,
+                                       console=console, progress=not args.no_progress, env_overrides=dict(args.env))
     except (ValueError, KeyError) as err:
         console.print(f"[red]baselines.flow_oracle: {err}[/red]")
         return 2
-    console.print(f"flow oracle {args.speed:g} mm/s vs planner: " + summary_line(out["average_offset"]))
+    if args.speeds is not None:
+        for r in out["per_speed"]:
+            console.print(f"flow oracle {r['speed_mm_s']:g} mm/s vs planner: " + summary_line(r["average_offset"]))
+        b = out["best_per_slice"]
+        console.print(f"best speed per slice: {b['n_improved']}/{b['n']} slices improved, mean "
+                      f"{b['mean_improvement_mm']:+.4f} mm (an optimistic ceiling: picked on the same draws)")
+    else:
+        console.print(f"flow oracle {args.speed:g} mm/s vs planner: " + summary_line(out["average_offset"]))
     emit_json(args.json, out)
     return 0
 

@@ -71,5 +71,7 @@ def test_plot_improvement_by_seed(tmp_path):
     d = np.array([[0.01, -0.02, 0.0], [0.03, 0.01, -0.01]])
     plot_improvement_by_seed(d, [0, 7], str(tmp_path / "seeds.png"), title="t")
     assert (tmp_path / "seeds.png").stat().st_size > 3_000
-    with pytest.raises(ValueError, match=r"n_seeds=3"):
+    with pytest.raises(ValueError, match=r"n_rows=3, n_slices\), one row per seed"):
         plot_improvement_by_seed(d, [0, 1, 2], str(tmp_path / "bad.png"))
+    plot_improvement_by_seed(d, [1.1, 1.27], str(tmp_path / "speeds.png"), row_name="v (mm/s)")
+    assert (tmp_path / "speeds.png").stat().st_size > 3_000

@@ -43,3 +43,38 @@ def test_cli_pairs_the_oracle_with_the_planner(tmp_path, capsys):
     # a task without noise has nothing to cancel: a one-line error
     assert flow_oracle.main(["--task", "Outline-Tiny-v0", "--speed", "1.2", "--no-progress"]) == 2
     assert "no flow noise" in capsys.readouterr().err
+
+
+def test_speed_sweep_pairs_every_speed_with_one_planner_print(tmp_path, capsys):
+    """--speeds: each row is what --speed gives at that speed (same draws, same batches), and
+    the best per slice is the row that gains most there."""
+    common = ["--task", "Outline-Tiny-Noisy-v0", "--split", "all", "--slices", "2", "--env", "episode_limit=8",
+              "--no-progress"]
+    out, png = tmp_path / "sweep.json", tmp_path / "sweep.png"
+    assert flow_oracle.main(common + ["--speeds", "0.9,1.2", "--json", str(out), "--png", str(png)]) == 0
+    r = json.loads(out.read_text())
+    assert r["speeds_mm_s"] == [0.9, 1.2] and r["n_slices"] == 2 and png.stat().st_size > 3_000
+    d = np.asarray(r["slices"]["improvement_mm"])
+    assert d.shape == (2, 2)
+    single = tmp_path / "single.json"
+    assert flow_oracle.main(common + ["--speed", "1.2", "--json", str(single)]) == 0
+    one = json.loads(single.read_text())
+    np.testing.assert_allclose(d[1], one["slices"]["improvement_mm"], atol=1e-7)
+    np.testing.assert_allclose(r["slices"]["planner_average_offset_mm"], one["slices"]["planner_average_offset_mm"])
+    np.testing.assert_allclose(r["slices"]["best_improvement_mm"], d.max(axis=0))
+    assert r["slices"]["best_speed_mm_s"] == [[0.9, 1.2][k] for k in d.argmax(axis=0)]
+    assert r["best_per_slice"]["n_improved"] == int(np.sum(d.max(axis=0) > 0))
+    for row, k in zip(r["per_speed"], d):
+        assert row["n_improved"] == int(np.sum(k > 0)) and row["average_offset"]["n"] == 2
+        assert row["slices_lost"] == [i for i in range(2) if k[i] <= 0]
+    assert "best speed per slice" in capsys.readouterr().err
+    # bad speeds: one line that names them, before anything is printed
+    assert flow_oracle.main(common + ["--speeds", "1.2,1.2"]) == 2
+    assert "different speeds" in capsys.readouterr().err
+    assert flow_oracle.main(common + ["--speeds", "1.2,2.5"]) == 2
+    assert "speed_mm_s must be in" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        flow_oracle.main(common + ["--speeds", "1.2,x"])
+    assert "expected speeds in mm/s" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        flow_oracle.main(common + ["--speed", "1.2", "--speeds", "1.0,1.2"])
