@@ -146,7 +146,7 @@ def sweep_speeds(task: str, speeds_mm_s: list[float], split: str = "held_out", m
     from rich.console import Console
 
     from baselines.brax_ppo import SPLITS
-    from baselines.evaluation_stats import paired_improvement, plot_improvement_by_seed, summary_title
+    from baselines.evaluation_stats import paired_improvement
 
     speeds = [checked_speed(v) for v in speeds_mm_s]  # every speed checked before any printing
     if not speeds or len(set(speeds)) != len(speeds):
@@ -180,14 +180,25 @@ def sweep_speeds(task: str, speeds_mm_s: list[float], split: str = "held_out", m
                    "oracle_average_offset_mm": np.stack(offsets).tolist(), "improvement_mm": improvement.tolist(),
                    "best_speed_mm_s": [speeds[int(k)] for k in best], "best_improvement_mm": best_gain.tolist()},
     }
+    top = max(per_speed, key=lambda r: (r["n_improved"], r["average_offset"]["mean_improvement"]))
+    result["best_single_speed_mm_s"] = top["speed_mm_s"]
     if png:
-        top = max(per_speed, key=lambda r: r["n_improved"])
-        plot_improvement_by_seed(improvement, speeds, png, row_name="v (mm/s)", title=summary_title(
-            f"{task} {SPLITS[split]}, seed {seed}: planner - flow oracle at each speed; best single speed "
-            f"{top['speed_mm_s']:g} mm/s ({top['n_improved']}/{len(idx)}), best per slice "
-            f"{result['best_per_slice']['n_improved']}/{len(idx)}", top["average_offset"]))
+        plot_sweep(result, png)
         result["png"] = png
     return result
+
+
+def plot_sweep(result: dict[str, Any], path: str) -> None:
+    """Heat map of a `sweep_speeds` result: improvement per speed (rows) and slice. PNG."""
+    from baselines.evaluation_stats import plot_improvement_by_seed, summary_title
+
+    n = result["n_slices"]
+    top = next(r for r in result["per_speed"] if r["speed_mm_s"] == result["best_single_speed_mm_s"])
+    plot_improvement_by_seed(result["slices"]["improvement_mm"], result["speeds_mm_s"], path, row_name="v (mm/s)",
+                             title=summary_title(
+        f"{result['task']} {result['split']}, seed {result['seed']}: planner - flow oracle at each speed; best "
+        f"single speed {top['speed_mm_s']:g} mm/s ({top['n_improved']}/{n}), best per slice "
+        f"{result['best_per_slice']['n_improved']}/{n}", top["average_offset"]))
 
 
 def _speeds(text: str) -> list[float]:

@@ -64,6 +64,8 @@ def test_speed_sweep_pairs_every_speed_with_one_planner_print(tmp_path, capsys):
     np.testing.assert_allclose(r["slices"]["best_improvement_mm"], d.max(axis=0))
     assert r["slices"]["best_speed_mm_s"] == [[0.9, 1.2][k] for k in d.argmax(axis=0)]
     assert r["best_per_slice"]["n_improved"] == int(np.sum(d.max(axis=0) > 0))
+    counts = [(int(np.sum(k > 0)), float(np.mean(k))) for k in d]  # the most slices, then the largest mean
+    assert r["best_single_speed_mm_s"] == [0.9, 1.2][max(range(2), key=lambda i: counts[i])]
     for row, k in zip(r["per_speed"], d):
         assert row["n_improved"] == int(np.sum(k > 0)) and row["average_offset"]["n"] == 2
         assert row["slices_lost"] == [i for i in range(2) if k[i] <= 0]
