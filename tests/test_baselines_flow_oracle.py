@@ -29,10 +29,12 @@ def test_the_oracle_commands_the_speed_times_this_steps_flow_factor():
         flow_oracle.FlowOracleEnv(env, 3.0)
 
 
-def test_cli_pairs_the_oracle_with_the_planner(tmp_path, capsys):
+def test_cli_pairs_the_oracle_with_the_planner_at_one_speed_or_several(tmp_path, capsys):
+    """(One test, so that --speeds is checked against the --speed print it already made.)"""
+    common = ["--task", "Outline-Tiny-Noisy-v0", "--split", "all", "--slices", "2", "--env", "episode_limit=8",
+              "--no-progress"]
     out = tmp_path / "oracle.json"
-    rc = flow_oracle.main(["--task", "Outline-Tiny-Noisy-v0", "--speed", "1.2", "--split", "all", "--slices", "2",
-                           "--env", "episode_limit=8", "--json", str(out), "--no-progress"])
+    rc = flow_oracle.main(common + ["--speed", "1.2", "--json", str(out)])
     assert rc == 0
     r = json.loads(out.read_text())
     assert r["n_slices"] == 2 and r["oracle_speed_mm_s"] == 1.2 and r["slices"]["oracle_steps"] == [8, 8]
@@ -40,25 +42,22 @@ def test_cli_pairs_the_oracle_with_the_planner(tmp_path, capsys):
     np.testing.assert_allclose(s["improvement_mm"],
                                np.subtract(s["planner_average_offset_mm"], s["oracle_average_offset_mm"]), atol=1e-7)
     assert r["average_offset"]["n"] == 2
+    _check_speed_sweep(tmp_path, capsys, common)
     # a task without noise has nothing to cancel: a one-line error
     assert flow_oracle.main(["--task", "Outline-Tiny-v0", "--speed", "1.2", "--no-progress"]) == 2
     assert "no flow noise" in capsys.readouterr().err
 
 
-def test_speed_sweep_pairs_every_speed_with_one_planner_print(tmp_path, capsys):
+def _check_speed_sweep(tmp_path, capsys, common):
     """--speeds: each row is what --speed gives at that speed (same draws, same batches), and
     the best per slice is the row that gains most there."""
-    common = ["--task", "Outline-Tiny-Noisy-v0", "--split", "all", "--slices", "2", "--env", "episode_limit=8",
-              "--no-progress"]
     out, png = tmp_path / "sweep.json", tmp_path / "sweep.png"
     assert flow_oracle.main(common + ["--speeds", "0.9,1.2", "--json", str(out), "--png", str(png)]) == 0
     r = json.loads(out.read_text())
     assert r["speeds_mm_s"] == [0.9, 1.2] and r["n_slices"] == 2 and png.stat().st_size > 3_000
     d = np.asarray(r["slices"]["improvement_mm"])
     assert d.shape == (2, 2)
-    single = tmp_path / "single.json"
-    assert flow_oracle.main(common + ["--speed", "1.2", "--json", str(single)]) == 0
-    one = json.loads(single.read_text())
+    one = json.loads((tmp_path / "oracle.json").read_text())  # --speed 1.2 above, same slices and draws
     np.testing.assert_allclose(d[1], one["slices"]["improvement_mm"], atol=1e-7)
     np.testing.assert_allclose(r["slices"]["planner_average_offset_mm"], one["slices"]["planner_average_offset_mm"])
     np.testing.assert_allclose(r["slices"]["best_improvement_mm"], d.max(axis=0))
