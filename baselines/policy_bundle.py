@@ -146,15 +146,20 @@ def export(checkpoint: str, out: str | None = None) -> dict[str, Any]:
         shutil.copy2(os.path.join(step_dir, brax_ppo._CKPT_CONFIG), os.path.join(dst, brax_ppo._CKPT_CONFIG))
         manifest = {"format": FORMAT, "version": VERSION, "task": run.get("task"), "step": step,
                     "source": os.path.abspath(step_dir), "checkpoint": rel, "value_network": False}
+        top = rel.split(os.sep)[0]  # checkpoints/, as the trainer writes them
         partial = out + ".partial"
-        with tarfile.open(partial, "w:gz") as tar:
-            for name, obj in ((MANIFEST, manifest), ("config.json", run)):
-                data = json.dumps(obj, indent=2).encode()
-                info = tarfile.TarInfo(name)
-                info.size, info.mode = len(data), 0o644
-                tar.addfile(info, io.BytesIO(data))
-            tar.add(os.path.join(tmp, "checkpoints"), arcname="checkpoints")
-        os.replace(partial, out)
+        try:
+            with tarfile.open(partial, "w:gz") as tar:
+                for name, obj in ((MANIFEST, manifest), ("config.json", run)):
+                    data = json.dumps(obj, indent=2).encode()
+                    info = tarfile.TarInfo(name)
+                    info.size, info.mode = len(data), 0o644
+                    tar.addfile(info, io.BytesIO(data))
+                tar.add(os.path.join(tmp, top), arcname=top)
+            os.replace(partial, out)
+        finally:
+            if os.path.exists(partial):
+                os.remove(partial)
     digest = hashlib.sha256()
     with open(out, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
