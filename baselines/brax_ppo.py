@@ -459,13 +459,18 @@ def load_policy(checkpoint: str, deterministic: bool = True, action_scale: Seque
     from baselines import policy_bundle
 
     if policy_bundle.is_bundle(checkpoint):
-        with policy_bundle.unpacked(checkpoint) as run_dir:
-            policy = load_policy(run_dir, deterministic, action_scale)  # parameters now in memory
-        policy.step_dir = os.path.abspath(checkpoint)
-        return policy
+        with policy_bundle.unpacked(checkpoint) as run_dir:  # the parameters are read into memory
+            return _load_policy_dir(run_dir, deterministic, action_scale, source=os.path.abspath(checkpoint))
     if os.path.isfile(checkpoint):
         raise ValueError(f"checkpoint {checkpoint}: a file that is not a policy bundle (a .tar.gz written by "
                          "`python -m baselines.brax_ppo export`); give a run directory or a bundle")
+    return _load_policy_dir(checkpoint, deterministic, action_scale)
+
+
+def _load_policy_dir(checkpoint: str, deterministic: bool, action_scale: Sequence[float] | None,
+                     source: str | None = None) -> Policy:
+    """`load_policy` of a run directory (or a folder inside one); `source`: what the Policy names
+    as its step_dir instead of the step folder (the bundle it was unpacked from)."""
     brax_compat.apply()
     step, step_dir = latest_checkpoint(checkpoint)
     run = find_run_config(step_dir)
@@ -481,7 +486,8 @@ def load_policy(checkpoint: str, deterministic: bool = True, action_scale: Seque
         from diwbench.envs.wrappers import checked_action_scale
 
         scale = checked_action_scale(action_scale, 2, "action_scale").tolist()
-    return Policy(infer, step_dir, step, obs_size, deterministic, action_center=center, action_scale=scale, run=run)
+    return Policy(infer, source or step_dir, step, obs_size, deterministic, action_center=center, action_scale=scale,
+                  run=run)
 
 
 # --------------------------------------------------------------------------------------------

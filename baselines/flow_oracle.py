@@ -155,16 +155,13 @@ def sweep_speeds(task: str, speeds_mm_s: list[float], split: str = "held_out", m
     console = console or Console(stderr=True)
     label = f"[bold]flow oracle[/bold] {task} {SPLITS[split]}"
     base = _print(env, planner, idx, seed, console, progress, f"{label}: planner, {len(idx)} slices")
-    offsets, per_speed = [], []
-    for v in speeds:
-        res = _print(FlowOracleEnv(env, v), planner, idx, seed, console, progress,
-                     f"{label}: oracle at {v:g} mm/s, {len(idx)} slices")
-        stats = paired_improvement(base["average_offset_mm"], res["average_offset_mm"])
-        offsets.append(res["average_offset_mm"])
-        d = base["average_offset_mm"] - res["average_offset_mm"]
-        per_speed.append({"speed_mm_s": v, "average_offset": stats, "n_improved": int(np.sum(d > 0)),
-                          "slices_lost": [int(i) for i in idx[d <= 0]]})
-    improvement = base["average_offset_mm"][None, :] - np.stack(offsets)
+    offsets = np.stack([_print(FlowOracleEnv(env, v), planner, idx, seed, console, progress,
+                               f"{label}: oracle at {v:g} mm/s, {len(idx)} slices")["average_offset_mm"]
+                        for v in speeds])
+    improvement = base["average_offset_mm"][None, :] - offsets  # (n_speeds, n_slices)
+    per_speed = [{"speed_mm_s": v, "average_offset": paired_improvement(base["average_offset_mm"], o),
+                  "n_improved": int(np.sum(d > 0)), "slices_lost": [int(i) for i in idx[d <= 0]]}
+                 for v, o, d in zip(speeds, offsets, improvement)]
     best = np.argmax(improvement, axis=0)
     best_gain = improvement[best, np.arange(len(idx))]
     result: dict[str, Any] = {
@@ -177,7 +174,7 @@ def sweep_speeds(task: str, speeds_mm_s: list[float], split: str = "held_out", m
                                    "score it: an optimistic ceiling"},
         "slices": {"slice_index": idx.tolist(), "planner_average_offset_mm": base["average_offset_mm"].tolist(),
                    "planner_under_mm": base["under_mm"].tolist(), "planner_over_mm": base["over_mm"].tolist(),
-                   "oracle_average_offset_mm": np.stack(offsets).tolist(), "improvement_mm": improvement.tolist(),
+                   "oracle_average_offset_mm": offsets.tolist(), "improvement_mm": improvement.tolist(),
                    "best_speed_mm_s": [speeds[int(k)] for k in best], "best_improvement_mm": best_gain.tolist()},
     }
     top = max(per_speed, key=lambda r: (r["n_improved"], r["average_offset"]["mean_improvement"]))

@@ -55,29 +55,31 @@ def _open(path: str) -> tarfile.TarFile:
         raise ValueError(f"policy bundle {path}: not a readable tar archive ({err})") from None
 
 
-def _read_member_json(tar: tarfile.TarFile, name: str, path: str) -> dict[str, Any]:
-    try:
-        f = tar.extractfile(name)
-    except KeyError:
-        f = None
-    except _DAMAGED as err:  # looking a name up reads the archive up to it, or to its end
-        raise ValueError(f"policy bundle {path}: damaged archive ({err})") from None
-    if f is None:
-        raise ValueError(f"policy bundle {path}: no {name} in the archive (export it with "
-                         f"`python -m baselines.brax_ppo export`)")
-    try:
-        return json.load(f)
-    except _DAMAGED as err:
-        raise ValueError(f"policy bundle {path}: damaged archive ({err})") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise ValueError(f"policy bundle {path}: {name} is not valid JSON ({err})") from None
-
-
-def read_manifest(path: str) -> dict[str, Any]:
-    """The bundle's diwbench_policy.json; ValueError naming the file if it is not a bundle of a
-    format this version reads."""
+def _read_jsons(path: str, names: tuple[str, ...]) -> dict[str, Any]:
+    """{name: parsed JSON} of the archive members `names`, read in one pass that stops once all
+    are found (export writes them first, so the parameters are not decompressed); ValueError
+    naming the file and member if one is missing, damaged or not JSON."""
+    found: dict[str, Any] = {}
     with _open(path) as tar:
-        manifest = _read_member_json(tar, MANIFEST, path)
+        try:
+            for member in tar:  # tar.getmember() would read the whole archive first
+                if member.name in names and member.isfile():
+                    try:
+                        found[member.name] = json.load(tar.extractfile(member))
+                    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+                        raise ValueError(f"policy bundle {path}: {member.name} is not valid JSON ({err})") from None
+                    if len(found) == len(names):
+                        break
+        except _DAMAGED as err:
+            raise ValueError(f"policy bundle {path}: damaged archive ({err})") from None
+    for name in names:
+        if name not in found:
+            raise ValueError(f"policy bundle {path}: no {name} in the archive (export it with "
+                             f"`python -m baselines.brax_ppo export`)")
+    return found
+
+
+def _checked_manifest(manifest: dict[str, Any], path: str) -> dict[str, Any]:
     if manifest.get("format") != FORMAT:
         raise ValueError(f"policy bundle {path}: {MANIFEST} has format {manifest.get('format')!r}, "
                          f"expected {FORMAT!r}")
@@ -87,11 +89,17 @@ def read_manifest(path: str) -> dict[str, Any]:
     return manifest
 
 
+def read_manifest(path: str) -> dict[str, Any]:
+    """The bundle's diwbench_policy.json; ValueError naming the file if it is not a bundle of a
+    format this version reads."""
+    return _checked_manifest(_read_jsons(path, (MANIFEST,))[MANIFEST], path)
+
+
 def read_run_config(path: str) -> dict[str, Any] | None:
     """The run config.json stored in the bundle at `path` (without unpacking the parameters)."""
-    read_manifest(path)
-    with _open(path) as tar:
-        return _read_member_json(tar, "config.json", path)
+    found = _read_jsons(path, (MANIFEST, "config.json"))
+    _checked_manifest(found[MANIFEST], path)
+    return found["config.json"]
 
 
 @contextlib.contextmanager
