@@ -933,13 +933,16 @@ def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, 
                                    f"[bold]eval[/bold] {task} {SPLITS[split]}: baseline, PPO step {policy.step:,}")
     n = len(base["average_offset_mm"])
     infill = env.task == "infill" and "height_std_um" in base  # as baselines.compare tells it
-    metrics = ["average_offset_mm"] + [m for m in ("under_mm", "over_mm", "steps", "done", "return", "score") if m in base]
+    metrics = ["average_offset_mm"] + [m for m in ("under_mm", "over_mm", "steps", "done", "return", "score", "mean_speed_mm_s")
+                                   if m in base]
     metrics += ["height_std_um"] if infill else []
     stats, improvement, table = paired_slices(base, pol, names=("baseline", "policy"), metrics=metrics)
     result: dict[str, Any] = {
         "task": task, "split": SPLITS[split], "checkpoint": policy.step_dir, "checkpoint_step": policy.step,
         "seed": seed, "n_slices": n, "wall_s": wall, "average_offset": stats,
         "action_scale": None if policy.action_scale is None else policy.action_scale.tolist(),
+        "mean_speed_mm_s": {"baseline": float(np.mean(base["mean_speed_mm_s"])),
+                            "policy": float(np.mean(pol["mean_speed_mm_s"]))},
         "slices": table,
     }
     if infill:

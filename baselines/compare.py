@@ -62,7 +62,7 @@ def compare(task: str, policy: str, reference: str = "baseline", split: str = "h
     ref, pol, wall = print_paired(env, ref_fn, pol_fn, max_slices, seed, console, progress,
                                   f"[bold]compare[/bold] {task} {head['split']}: {reference}, {policy}")
     stats, improvement, table = paired_slices(
-        ref, pol, metrics=("average_offset_mm", "under_mm", "over_mm", "height_std_um", "steps"))
+        ref, pol, metrics=("average_offset_mm", "under_mm", "over_mm", "height_std_um", "steps", "mean_speed_mm_s"))
     n = len(improvement)
     out: dict[str, Any] = {**head, "seed": seed, "n_slices": n, "wall_s": wall, "average_offset": stats, "slices": table}
     if env.task == "infill":
@@ -94,7 +94,7 @@ def compare_seeds(task: str, policy: str, reference: str = "baseline", split: st
         ref, pol, dt = print_paired(env, ref_fn, pol_fn, max_slices, seed, console, progress,
                                     f"[bold]compare[/bold] {task} {head['split']} seed {seed}: {reference}, {policy}")
         wall += dt
-        stats, improvement, table = paired_slices(ref, pol, metrics=("average_offset_mm",))
+        stats, improvement, table = paired_slices(ref, pol, metrics=("average_offset_mm", "mean_speed_mm_s"))
         refs.append(ref["average_offset_mm"])
         pols.append(pol["average_offset_mm"])
         improvements.append(improvement)

@@ -19,6 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from diwbench.envs.print_env import action_speed
+
 METRICS = ("average_offset_mm", "under_mm", "over_mm", "height_std_um")
 
 
@@ -41,7 +43,8 @@ def _compiled(env, policy_fn, chunk: int, record: bool):
             if record:
                 deposit = jax.vmap(env.sim.deposit)(st.pipeline_state.sim)
                 frames = (deposit > env.coverage_threshold_mm, st.obs["pixels/view"].astype(jnp.float16))
-            return st, (st.pipeline_state.sim.nozzle_pos, st.done, st.reward, frames)
+            speed = action_speed(st.pipeline_state.last_action[:, 0])  # the speed this step commanded
+            return st, (st.pipeline_state.sim.nozzle_pos, st.done, st.reward, speed, frames)
 
         return jax.lax.scan(body, state, jax.random.split(key, chunk))
 
@@ -79,6 +82,7 @@ def print_slices(
 
     Returns per-slice arrays: the final METRICS, "steps" (control steps until done),
     "return" (sum of rewards), "score" (final whole-bed score in reward units),
+    "mean_speed_mm_s" (the commanded speed averaged over the steps the print took, mm/s),
     "done" (finished within `max_steps`, default env.episode_limit), "slice_index", and
     "nozzle_xyz" (N, T, 3) mm, the nozzle after every step; with `keep_deposit`, also
     "deposit" (N, R, R) mm heights and "target" (N, R, R); with `record`, per-step frames
@@ -99,6 +103,7 @@ def print_slices(
     state = reset(episode_keys(key, idx), jnp.asarray(idx))
     steps = np.zeros(len(idx), np.int32)
     ret = np.zeros(len(idx), np.float64)
+    speed_sum = np.zeros(len(idx), np.float64)
     path = []
     cover, views = [], []
     done_before = np.zeros(len(idx), bool)
@@ -106,14 +111,16 @@ def print_slices(
     t = 0
     while t < limit:
         k, kc = jax.random.split(k)
-        state, (pos, done, rew, frames) = run_chunk(state, kc)
+        state, (pos, done, rew, speed, frames) = run_chunk(state, kc)
         if record:
             cover.append(np.asarray(frames[0]).swapaxes(0, 1))
             views.append(np.asarray(frames[1]).swapaxes(0, 1))
         done = np.asarray(done) > 0.5  # (chunk, N)
         ret += np.asarray(rew, np.float64).sum(axis=0)
         path.append(np.asarray(pos).transpose(1, 0, 2))
+        speed = np.asarray(speed, np.float64)
         for j in range(done.shape[0]):
+            speed_sum += np.where(done_before, 0.0, speed[j])  # steps taken before finishing
             newly = done[j] & ~done_before
             steps[newly] = t + j + 1
             done_before |= done[j]
@@ -127,6 +134,7 @@ def print_slices(
     out["steps"] = steps
     out["return"] = ret
     out["score"] = np.asarray(state.pipeline_state.score) * env.reward_scale
+    out["mean_speed_mm_s"] = speed_sum / np.maximum(steps, 1)
     out["done"] = done_before
     out["slice_index"] = idx
     nozzle = np.concatenate(path, axis=1)

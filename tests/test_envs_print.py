@@ -55,6 +55,12 @@ def test_baseline_run_of_the_square_gives_a_finite_offset_and_finishes():
     assert res["steps"][0] == int(np.ceil(7.6 / 0.315))
 
 
+def test_mean_speed_is_the_commanded_speed_of_each_print():
+    res = baseline_and_max_speed()
+    planned = path_planner.calibration.speed_for(env())
+    np.testing.assert_allclose(res["mean_speed_mm_s"], [planned, 2.0], rtol=1e-5)
+
+
 def test_under_deposition_rises_when_speed_is_forced_to_maximum():
     res = baseline_and_max_speed()
     assert res["under_mm"][1] > res["under_mm"][0] + 0.02
