@@ -102,6 +102,7 @@ class PPOConfig:
     init_action_std: float = 0.3  # the "normal" policy's std at the start (actions in [-1, 1])
     policy_init_scale: float | None = 0.01  # orthogonal init gain of the action head; None: Brax's
     action_center: str = "path_planner"  # residual around the calibrated path planner, or "zero"
+    center_speed_factor: float = 1.0  # "path_planner": the centre's speed, x the calibrated speed
     action_mean_clip: float | None = 1.0  # "normal": mean soft-saturated into (-c, c); None: unbounded
     action_scale: tuple[float, ...] | None = None  # per-channel reach of the policy's action, [0, 1]; None: 1
     env_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
@@ -131,6 +132,13 @@ class PPOConfig:
             raise ValueError(f"action_distribution must be 'normal' or 'tanh_normal', got {self.action_distribution!r}")
         if self.action_center not in ACTION_CENTERS:
             raise ValueError(f"action_center must be one of {list(ACTION_CENTERS)}, got {self.action_center!r}")
+        f = self.center_speed_factor
+        if not (isinstance(f, (int, float)) and not isinstance(f, bool) and 0.5 <= f <= 1.5):
+            raise ValueError(f"center_speed_factor must be in [0.5, 1.5] (the residual centre's speed as a multiple "
+                             f"of the path planner's calibrated speed), got {f!r}")
+        if f != 1.0 and self.action_center != "path_planner":
+            raise ValueError(f"center_speed_factor ({f}) scales the path planner's speed: it needs "
+                             f"action_center 'path_planner', got {self.action_center!r}")
         _check_positive_or_none("policy_init_scale", self.policy_init_scale,
                                 "gain of the action head's orthogonal init", "None (Brax's lecun_uniform)")
         _check_positive_or_none("action_mean_clip", self.action_mean_clip, "bound of the Gaussian's mean", "None")
@@ -739,6 +747,7 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
                       f" (initial std {cfg.init_action_std:g}, state-independent, clipped to [-1, 1] by the env)"
                       if cfg.action_distribution == "normal" else "",
                       f"; actions added to {cfg.action_center.replace('_', ' ')} action" if cfg.action_center != "zero" else "")
+                   + (f" at {cfg.center_speed_factor:g}x its speed" if cfg.center_speed_factor != 1.0 else "")
                    + (f", scaled by {list(scale)} per channel" if any(k != 1.0 for k in scale) else ""),
     }
     os.makedirs(out, exist_ok=True)
@@ -815,8 +824,9 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
 
 def action_center_for(cfg: PPOConfig, env) -> list[float]:
     """The action (env units, [-1, 1] each) that the policy's actions are added to: for
-    "path_planner" the calibrated path planner's (speed from `baselines.calibration`, offset 0),
-    for "zero" zeros. ValueError naming the option when the task has no calibration."""
+    "path_planner" the calibrated path planner's (speed from `baselines.calibration` times
+    cfg.center_speed_factor, offset 0), for "zero" zeros. ValueError naming the option when the
+    task has no calibration or the scaled speed leaves the env's range."""
     if cfg.action_center == "zero":
         return [0.0] * int(env.action_size)
     from baselines import calibration
@@ -827,7 +837,13 @@ def action_center_for(cfg: PPOConfig, env) -> list[float]:
     except (ValueError, AttributeError) as err:  # AttributeError: not a diwbench print env
         raise ValueError(f"action_center 'path_planner' needs the path planner's calibrated speed of the task "
                          f"({err}); or train with --action-center zero") from None
-    return [float(a) for a in np.asarray(action_for(speed, 0.0))]
+    speed *= cfg.center_speed_factor
+    try:
+        action = action_for(speed, 0.0)
+    except ValueError as err:
+        raise ValueError(f"center_speed_factor {cfg.center_speed_factor}: the centre's speed {speed:.3f} mm/s is out "
+                         f"of range ({err})") from None
+    return [float(a) for a in np.asarray(action)]
 
 
 def action_scale_for(cfg: PPOConfig, env) -> list[float]:
@@ -1031,6 +1047,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="bound of the Gaussian policy's mean, soft-saturated (default 1); <= 0: unbounded")
     t.add_argument("--action-center", default=d.action_center, choices=list(ACTION_CENTERS),
                    help="actions are corrections to the calibrated path planner's (default) or absolute")
+    t.add_argument("--center-speed-factor", type=float, default=d.center_speed_factor, metavar="F",
+                   help="with --action-center path_planner: centre the actions on F x the planner's calibrated "
+                        "speed (default 1; in [0.5, 1.5])")
     t.add_argument("--action-scale", type=_floats, default=d.action_scale, metavar="S_SPEED,S_OFFSET",
                    help="reach of the policy's action per channel, in [0, 1] (default 1,1); 1,0: speed only, "
                         "the offset stays on the planned path")
@@ -1108,7 +1127,7 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             conv_strides=args.conv_strides, hidden_sizes=args.hidden, init_action_std=args.init_action_std,
             action_distribution=args.action_distribution, env_overrides=dict(args.env),
             policy_init_scale=_positive_or_none(args.policy_init_scale),
-            action_center=args.action_center,
+            action_center=args.action_center, center_speed_factor=args.center_speed_factor,
             action_mean_clip=_positive_or_none(args.action_mean_clip),
             action_scale=args.action_scale,
         )

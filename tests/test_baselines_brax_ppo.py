@@ -298,6 +298,25 @@ def test_config_errors_name_the_argument():
         PPOConfig(task="x", discounting=1.5).validate()
 
 
+def test_center_speed_factor_scales_the_planners_speed(monkeypatch):
+    from baselines import calibration
+    from baselines.path_planner import action_for
+
+    monkeypatch.setattr(calibration, "speed_for", lambda env, path=None: 1.2)
+    cfg = PPOConfig(task="fake", center_speed_factor=1.125).validate()
+    np.testing.assert_allclose(brax_ppo.action_center_for(cfg, FakePixelEnv()), np.asarray(action_for(1.35)), rtol=1e-6)
+    assert brax_ppo.action_center_for(PPOConfig(task="fake"), FakePixelEnv())[0] == pytest.approx(float(action_for(1.2)[0]))
+    with pytest.raises(ValueError, match="center_speed_factor must be in"):
+        PPOConfig(task="x", center_speed_factor=2.0).validate()
+    with pytest.raises(ValueError, match="needs action_center 'path_planner'"):
+        PPOConfig(task="x", center_speed_factor=1.1, action_center="zero").validate()
+    monkeypatch.setattr(calibration, "speed_for", lambda env, path=None: 1.92)
+    with pytest.raises(ValueError, match="center_speed_factor 1.125: the centre.s speed 2.160 mm/s is out of range"):
+        brax_ppo.action_center_for(cfg, FakePixelEnv())
+    _, a = brax_ppo.parse_args(["--task", "Outline-v0", "--center-speed-factor", "1.1"])
+    assert a.center_speed_factor == 1.1
+
+
 def test_cli_train_is_the_default_subcommand():
     _, a = brax_ppo.parse_args(["--task", "Outline-v0", "--num-envs", "8", "--hidden", "64,32"])
     assert a.command == "train" and a.task == "Outline-v0" and a.num_envs == 8 and a.hidden == (64, 32)
