@@ -927,6 +927,7 @@ def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, 
     progress: a progress bar of control steps and finished prints (on `console`); action_scale:
     evaluate with this per-channel scale instead of the run's (`load_policy`)."""
     from baselines.evaluation_stats import paired_improvement, paired_slices, plot_improvement, summary_title
+    from diwbench.evaluate import flow_tracking_summary
 
     if split not in SPLITS:
         raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
@@ -959,6 +960,7 @@ def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, 
         "action_scale": None if policy.action_scale is None else policy.action_scale.tolist(),
         "mean_speed_mm_s": {"baseline": float(np.mean(base["mean_speed_mm_s"])),
                             "policy": float(np.mean(pol["mean_speed_mm_s"]))},
+        "flow_tracking": {"baseline": flow_tracking_summary(base), "policy": flow_tracking_summary(pol)},
         "slices": table,
     }
     if infill:

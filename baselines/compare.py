@@ -64,7 +64,11 @@ def compare(task: str, policy: str, reference: str = "baseline", split: str = "h
     stats, improvement, table = paired_slices(
         ref, pol, metrics=("average_offset_mm", "under_mm", "over_mm", "height_std_um", "steps", "mean_speed_mm_s"))
     n = len(improvement)
-    out: dict[str, Any] = {**head, "seed": seed, "n_slices": n, "wall_s": wall, "average_offset": stats, "slices": table}
+    from diwbench.evaluate import flow_tracking_summary
+
+    out: dict[str, Any] = {**head, "seed": seed, "n_slices": n, "wall_s": wall, "average_offset": stats,
+                           "flow_tracking": {reference: flow_tracking_summary(ref), policy: flow_tracking_summary(pol)},
+                           "slices": table}
     if env.task == "infill":
         out["height_std_um"] = paired_improvement(ref["height_std_um"], pol["height_std_um"])
     if png:

@@ -92,7 +92,8 @@ def _print(env, policy_fn, idx, seed: int, console, progress: bool, label: str) 
     console.print(label)
     with progress_bar(console, int(env.episode_limit), len(idx), enabled=progress) as on_chunk:
         res = print_slices(env, policy_fn, idx, jax.random.PRNGKey(seed), on_chunk=on_chunk)
-    return {k: np.asarray(res[k]) for k in ("average_offset_mm", "under_mm", "over_mm", "steps", "done")}
+    return {k: np.asarray(res[k]) for k in ("average_offset_mm", "under_mm", "over_mm", "steps", "done",
+                                            "speed_mm_s", "flow_factor")}
 
 
 def _head(task: str, env, split: str, seed: int, n: int, env_overrides) -> dict[str, Any]:
@@ -112,6 +113,7 @@ def compare_with_planner(task: str, speed_mm_s: float, split: str = "held_out", 
 
     from baselines.brax_ppo import SPLITS
     from baselines.evaluation_stats import paired_slices, plot_improvement, summary_title
+    from diwbench.evaluate import flow_tracking_summary
 
     env, idx, planner = _setup(task, split, max_slices, env_overrides)
     oracle = FlowOracleEnv(env, speed_mm_s)
@@ -123,7 +125,8 @@ def compare_with_planner(task: str, speed_mm_s: float, split: str = "held_out", 
     stats, improvement, table = paired_slices(out["planner"], out["oracle"], names=("planner", "oracle"))
     result: dict[str, Any] = {
         **_head(task, env, SPLITS[split], seed, len(idx), env_overrides),
-        "oracle_speed_mm_s": speed_mm_s, "average_offset": stats, "slices": table,
+        "oracle_speed_mm_s": speed_mm_s, "average_offset": stats,
+        "flow_tracking": {name: flow_tracking_summary(out[name]) for name in ("planner", "oracle")}, "slices": table,
     }
     if png:
         plot_improvement(improvement, png, labels=[str(i) for i in idx],

@@ -44,7 +44,7 @@ def _compiled(env, policy_fn, chunk: int, record: bool):
                 deposit = jax.vmap(env.sim.deposit)(st.pipeline_state.sim)
                 frames = (deposit > env.coverage_threshold_mm, st.obs["pixels/view"].astype(jnp.float16))
             speed = action_speed(st.pipeline_state.last_action[:, 0])  # the speed this step commanded
-            return st, (st.pipeline_state.sim.nozzle_pos, st.done, st.reward, speed, frames)
+            return st, (st.pipeline_state.sim.nozzle_pos, st.done, st.reward, speed, st.metrics["flow_factor"], frames)
 
         return jax.lax.scan(body, state, jax.random.split(key, chunk))
 
@@ -83,6 +83,8 @@ def print_slices(
     Returns per-slice arrays: the final METRICS, "steps" (control steps until done),
     "return" (sum of rewards), "score" (final whole-bed score in reward units),
     "mean_speed_mm_s" (the commanded speed averaged over the steps the print took, mm/s),
+    "speed_mm_s" and "flow_factor" (N, T): every step's commanded speed (mm/s) and the flow
+    noise's factor on the nominal flow during it (see `flow_tracking`),
     "done" (finished within `max_steps`, default env.episode_limit), "slice_index", and
     "nozzle_xyz" (N, T, 3) mm, the nozzle after every step; with `keep_deposit`, also
     "deposit" (N, R, R) mm heights and "target" (N, R, R); with `record`, per-step frames
@@ -104,14 +106,14 @@ def print_slices(
     steps = np.zeros(len(idx), np.int32)
     ret = np.zeros(len(idx), np.float64)
     speed_sum = np.zeros(len(idx), np.float64)
-    path = []
+    path, speeds, factors = [], [], []
     cover, views = [], []
     done_before = np.zeros(len(idx), bool)
     k = jax.random.fold_in(key, 2**20)
     t = 0
     while t < limit:
         k, kc = jax.random.split(k)
-        state, (pos, done, rew, speed, frames) = run_chunk(state, kc)
+        state, (pos, done, rew, speed, factor, frames) = run_chunk(state, kc)
         if record:
             cover.append(np.asarray(frames[0]).swapaxes(0, 1))
             views.append(np.asarray(frames[1]).swapaxes(0, 1))
@@ -119,6 +121,8 @@ def print_slices(
         ret += np.asarray(rew, np.float64).sum(axis=0)
         path.append(np.asarray(pos).transpose(1, 0, 2))
         speed = np.asarray(speed, np.float64)
+        speeds.append(speed.T)
+        factors.append(np.asarray(factor).T)
         for j in range(done.shape[0]):
             speed_sum += np.where(done_before, 0.0, speed[j])  # steps taken before finishing
             newly = done[j] & ~done_before
@@ -139,6 +143,8 @@ def print_slices(
     out["slice_index"] = idx
     nozzle = np.concatenate(path, axis=1)
     out["nozzle_xyz"] = nozzle
+    out["speed_mm_s"] = np.concatenate(speeds, axis=1).astype(np.float32)
+    out["flow_factor"] = np.concatenate(factors, axis=1)
     if record:
         out["coverage_frames"] = np.concatenate(cover, axis=1)
         out["view_frames"] = np.concatenate(views, axis=1)
@@ -146,3 +152,39 @@ def print_slices(
         out["deposit"] = np.asarray(jax.vmap(env.sim.deposit)(state.pipeline_state.sim))
         out["target"] = np.asarray(env.routes.target[jnp.asarray(idx)])
     return out
+
+
+def flow_tracking(speed_mm_s, flow_factor, steps) -> dict[str, np.ndarray | float]:
+    """How much of the flow noise a controller's speed follows. A bead's volume per mm is
+    flow / speed, so a speed of c * (flow factor) cancels the noise: log speed rises one for
+    one with log factor. Per print i, over its first steps[i] steps, the least-squares slope of
+    log speed on log factor ("gain" (N,): 1 for the flow oracle, 0 for a constant speed) and
+    their correlation ("correlation" (N,)); "pooled_gain" and "pooled_correlation" fit all
+    prints at once with each print's means removed (so a slice's own speed level does not
+    count). speed_mm_s, flow_factor: (N, T) per step (`print_slices`); steps: (N,) ints."""
+    v, f = np.asarray(speed_mm_s, np.float64), np.asarray(flow_factor, np.float64)
+    n = np.asarray(steps).reshape(-1)
+    if v.shape != f.shape or v.ndim != 2 or n.shape != (v.shape[0],):
+        raise ValueError(f"speed_mm_s and flow_factor must be (N, T) and steps (N,), got {v.shape}, {f.shape}, {n.shape}")
+    if (v <= 0).any() or (f <= 0).any():
+        raise ValueError("speed_mm_s and flow_factor must be > 0 (log-linear fit)")
+    mask = np.arange(v.shape[1])[None, :] < n[:, None]
+    count = np.maximum(mask.sum(axis=1, keepdims=True), 1)
+    x, y = np.log(f), np.log(v)
+    x = np.where(mask, x - (x * mask).sum(axis=1, keepdims=True) / count, 0.0)
+    y = np.where(mask, y - (y * mask).sum(axis=1, keepdims=True) / count, 0.0)
+    sxx, syy, sxy = (x * x).sum(axis=1), (y * y).sum(axis=1), (x * y).sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        gain = np.where(sxx > 0, sxy / sxx, np.nan)
+        corr = np.where((sxx > 0) & (syy > 0), sxy / np.sqrt(sxx * syy), 0.0)
+        pooled_gain = float(sxy.sum() / sxx.sum()) if sxx.sum() > 0 else float("nan")
+        pooled_corr = float(sxy.sum() / np.sqrt(sxx.sum() * syy.sum())) if sxx.sum() * syy.sum() > 0 else 0.0
+    return {"gain": gain, "correlation": corr, "pooled_gain": pooled_gain, "pooled_correlation": pooled_corr}
+
+
+def flow_tracking_summary(results: dict[str, np.ndarray]) -> dict[str, float | list]:
+    """`flow_tracking` of one controller's `print_slices` results, JSON-ready: the pooled gain
+    and correlation, and the per-print gain as a list (None where the factor never varied)."""
+    t = flow_tracking(results["speed_mm_s"], results["flow_factor"], results["steps"])
+    return {"pooled_gain": t["pooled_gain"], "pooled_correlation": t["pooled_correlation"],
+            "gain": [None if not np.isfinite(g) else float(g) for g in t["gain"]]}

@@ -422,6 +422,11 @@ def test_tiny_eval_two_slices(tiny_run, tmp_path):
     assert res["average_offset"]["n"] == 2
     assert res["average_offset"]["mean_improvement"] == pytest.approx(float(np.mean(b - p)))
     assert os.path.getsize(png) > 1000
+    np.testing.assert_allclose(sl["baseline_mean_speed_mm_s"], [1.0, 1.0], rtol=1e-5)
+    assert res["mean_speed_mm_s"]["baseline"] == pytest.approx(1.0, rel=1e-5)
+    assert res["mean_speed_mm_s"]["policy"] == pytest.approx(float(np.mean(sl["policy_mean_speed_mm_s"])))
+    assert set(res["flow_tracking"]) == {"baseline", "policy"}  # a noise-free task: the factor never moves
+    assert res["flow_tracking"]["baseline"]["gain"] == [None, None]
     from baselines.evaluation_stats import json_safe
 
     json.dumps(json_safe(res), allow_nan=False)

@@ -42,6 +42,9 @@ def test_cli_pairs_the_oracle_with_the_planner_at_one_speed_or_several(tmp_path,
     np.testing.assert_allclose(s["improvement_mm"],
                                np.subtract(s["planner_average_offset_mm"], s["oracle_average_offset_mm"]), atol=1e-7)
     assert r["average_offset"]["n"] == 2
+    # the oracle's speed follows the flow factor one for one, the planner's not at all
+    assert r["flow_tracking"]["oracle"]["pooled_gain"] == pytest.approx(1.0, abs=1e-3)
+    assert r["flow_tracking"]["planner"]["pooled_gain"] == pytest.approx(0.0, abs=1e-6)
     _check_speed_sweep(tmp_path, capsys, common)
     # a task without noise has nothing to cancel: a one-line error
     assert flow_oracle.main(["--task", "Outline-Tiny-v0", "--speed", "1.2", "--no-progress"]) == 2
