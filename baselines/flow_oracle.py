@@ -19,6 +19,17 @@ With `--speeds` it prints the oracle at each speed against one print of the plan
 reports, per slice, the speed that gains most: how many slices a controller that cancels the
 flow and also sets its speed by the slice could win, at best.
 
+With `--delay-steps K` the oracle sets this step's speed from the factor of the step K steps
+back instead (1 for the step before the first K; K = 0, the default, is the coming step):
+
+    v_t = speed_mm_s * factor_{t-K}
+
+a controller that reads the flow perfectly, but only from beads already laid (the view masks
+the bed under the nozzle, about one step each way). How much its count falls with K shows how
+much of the gain a causal controller can have at all.
+
+    python -m baselines.flow_oracle --task Outline-Noisy-v0 --speed 1.35 --delay-steps 2
+
 It is our own because it reads the env's noise state inside a step, which no library does.
 """
 
@@ -42,29 +53,56 @@ def checked_speed(speed_mm_s: float) -> float:
     return float(speed_mm_s)
 
 
+MAX_DELAY_STEPS = 64
+HISTORY_KEY = "oracle_flow_factors"
+"""state.info key of a delayed oracle's past flow factors, (delay_steps,), newest first."""
+
+
+def checked_delay(delay_steps: int) -> int:
+    """`delay_steps` as an int; ValueError unless it is an integer in [0, MAX_DELAY_STEPS]."""
+    if isinstance(delay_steps, bool) or not isinstance(delay_steps, (int, np.integer)) \
+            or not 0 <= int(delay_steps) <= MAX_DELAY_STEPS:
+        raise ValueError(f"delay_steps must be an integer in [0, {MAX_DELAY_STEPS}] (control steps), got {delay_steps!r}")
+    return int(delay_steps)
+
+
 class FlowOracleEnv:
     """`env` whose step ignores the action given and commands speed_mm_s * (this step's flow
-    factor), offset 0. Everything else is `env`'s (attribute access is passed through)."""
+    factor), offset 0; with delay_steps = K > 0, speed_mm_s * (the factor K steps back), the
+    past factors kept in state.info[HISTORY_KEY]. Everything else is `env`'s (attribute access
+    is passed through)."""
 
-    def __init__(self, env, speed_mm_s: float):
+    def __init__(self, env, speed_mm_s: float, delay_steps: int = 0):
         self._env = env
         self.speed_mm_s = checked_speed(speed_mm_s)
+        self.delay_steps = checked_delay(delay_steps)
 
     def __getattr__(self, name):
         return getattr(self._env, name)
 
     def oracle_action(self, state) -> jax.Array:
         """(2,) action of the oracle for one env's state."""
-        _, factor = self._env.noise_params.step(state.pipeline_state.noise, STEP_MM)
+        if self.delay_steps:
+            factor = state.info[HISTORY_KEY][-1]
+        else:
+            _, factor = self._env.noise_params.step(state.pipeline_state.noise, STEP_MM)
         v = jnp.clip(self.speed_mm_s * factor, MIN_SPEED_MM_S, MAX_SPEED_MM_S)
         return jnp.stack([speed_action(v), jnp.zeros(())]).astype(jnp.float32)
 
     def reset_to(self, rng, slice_index):
-        return self._env.reset_to(rng, slice_index)
+        state = self._env.reset_to(rng, slice_index)
+        if self.delay_steps:
+            state = state.replace(info={**state.info, HISTORY_KEY: jnp.ones((self.delay_steps,), jnp.float32)})
+        return state
 
     def step(self, state, action):
         del action
-        return self._env.step(state, self.oracle_action(state))
+        new = self._env.step(state, self.oracle_action(state))
+        if self.delay_steps:  # the factor this step applied joins the history (a done env's reads 1)
+            past = state.info[HISTORY_KEY]
+            now = new.metrics["flow_factor"].astype(jnp.float32)
+            new = new.replace(info={**new.info, HISTORY_KEY: jnp.concatenate([now[None], past[:-1]])})
+        return new
 
 
 def _setup(task: str, split: str, max_slices: int | None, env_overrides: dict[str, Any] | None):
@@ -107,16 +145,18 @@ def _head(task: str, env, split: str, seed: int, n: int, env_overrides) -> dict[
 
 def compare_with_planner(task: str, speed_mm_s: float, split: str = "held_out", max_slices: int | None = None,
                          seed: int = 0, png: str | None = None, console=None, progress: bool = True,
-                         env_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The planner and the flow oracle on `split` of `task`, paired by slice (module doc)."""
+                         env_overrides: dict[str, Any] | None = None, delay_steps: int = 0) -> dict[str, Any]:
+    """The planner and the flow oracle (reading the factor `delay_steps` back) on `split` of
+    `task`, paired by slice (module doc)."""
     from rich.console import Console
 
     from baselines.brax_ppo import SPLITS
     from baselines.evaluation_stats import paired_slices, plot_improvement, summary_title
     from diwbench.evaluate import flow_tracking_summary
 
+    delay_steps = checked_delay(delay_steps)
     env, idx, planner = _setup(task, split, max_slices, env_overrides)
-    oracle = FlowOracleEnv(env, speed_mm_s)
+    oracle = FlowOracleEnv(env, speed_mm_s, delay_steps)
     console = console or Console(stderr=True)
     out: dict[str, Any] = {}
     for name, e in (("planner", env), ("oracle", oracle)):  # the oracle ignores the planner's actions
@@ -125,21 +165,23 @@ def compare_with_planner(task: str, speed_mm_s: float, split: str = "held_out", 
     stats, improvement, table = paired_slices(out["planner"], out["oracle"], names=("planner", "oracle"))
     result: dict[str, Any] = {
         **_head(task, env, SPLITS[split], seed, len(idx), env_overrides),
-        "oracle_speed_mm_s": speed_mm_s, "average_offset": stats,
+        "oracle_speed_mm_s": speed_mm_s, "oracle_delay_steps": delay_steps, "average_offset": stats,
         "flow_tracking": {name: flow_tracking_summary(out[name]) for name in ("planner", "oracle")}, "slices": table,
     }
     if png:
         plot_improvement(improvement, png, labels=[str(i) for i in idx],
-                         title=summary_title(f"{task} {SPLITS[split]}: planner - flow oracle {speed_mm_s:g} mm/s", stats))
+                         title=summary_title(f"{task} {SPLITS[split]}: planner - flow oracle {speed_mm_s:g} mm/s"
+                                           + (f", {delay_steps} steps late" if delay_steps else ""), stats))
         result["png"] = png
     return result
 
 
 def sweep_speeds(task: str, speeds_mm_s: list[float], split: str = "held_out", max_slices: int | None = None,
                  seed: int = 0, png: str | None = None, console=None, progress: bool = True,
-                 env_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The planner once and the flow oracle at each speed of `speeds_mm_s` (mm/s at flow factor
-    1), each paired with the planner by slice under the same draws.
+                 env_overrides: dict[str, Any] | None = None, delay_steps: int = 0) -> dict[str, Any]:
+    """The planner once and the flow oracle (reading the factor `delay_steps` back) at each speed
+    of `speeds_mm_s` (mm/s at flow factor 1), each paired with the planner by slice under the
+    same draws.
 
     Per speed: the paired statistics and the slices it improves. Per slice: the speed that
     improves it most and by how much, and over all slices how many some speed improves. That
@@ -154,11 +196,12 @@ def sweep_speeds(task: str, speeds_mm_s: list[float], split: str = "held_out", m
     speeds = [checked_speed(v) for v in speeds_mm_s]  # every speed checked before any printing
     if not speeds or len(set(speeds)) != len(speeds):
         raise ValueError(f"speeds must be one or more different speeds (mm/s), got {speeds_mm_s}")
+    delay_steps = checked_delay(delay_steps)
     env, idx, planner = _setup(task, split, max_slices, env_overrides)
     console = console or Console(stderr=True)
     label = f"[bold]flow oracle[/bold] {task} {SPLITS[split]}"
     base = _print(env, planner, idx, seed, console, progress, f"{label}: planner, {len(idx)} slices")
-    offsets = np.stack([_print(FlowOracleEnv(env, v), planner, idx, seed, console, progress,
+    offsets = np.stack([_print(FlowOracleEnv(env, v, delay_steps), planner, idx, seed, console, progress,
                                f"{label}: oracle at {v:g} mm/s, {len(idx)} slices")["average_offset_mm"]
                         for v in speeds])
     improvement = base["average_offset_mm"][None, :] - offsets  # (n_speeds, n_slices)
@@ -169,7 +212,7 @@ def sweep_speeds(task: str, speeds_mm_s: list[float], split: str = "held_out", m
     best_gain = improvement[best, np.arange(len(idx))]
     result: dict[str, Any] = {
         **_head(task, env, SPLITS[split], seed, len(idx), env_overrides),
-        "speeds_mm_s": speeds, "per_speed": per_speed,
+        "speeds_mm_s": speeds, "oracle_delay_steps": delay_steps, "per_speed": per_speed,
         "best_per_slice": {"n_improved": int(np.sum(best_gain > 0)), "n": len(idx),
                            "mean_improvement_mm": float(best_gain.mean()),
                            "slices_lost": [int(i) for i in idx[best_gain <= 0]],
@@ -196,7 +239,8 @@ def plot_sweep(result: dict[str, Any], path: str) -> None:
     top = next(r for r in result["per_speed"] if r["speed_mm_s"] == result["best_single_speed_mm_s"])
     plot_improvement_by_seed(result["slices"]["improvement_mm"], result["speeds_mm_s"], path, row_name="v (mm/s)",
                              title=summary_title(
-        f"{result['task']} {result['split']}, seed {result['seed']}: planner - flow oracle at each speed; best "
+        f"{result['task']} {result['split']}, seed {result['seed']}: planner - flow oracle at each speed"
+        + (f" ({result['oracle_delay_steps']} steps late)" if result.get("oracle_delay_steps") else "") + "; best "
         f"single speed {top['speed_mm_s']:g} mm/s ({top['n_improved']}/{n}), best per slice "
         f"{result['best_per_slice']['n_improved']}/{n}", top["average_offset"]))
 
@@ -220,6 +264,9 @@ def build_parser() -> argparse.ArgumentParser:
     speed.add_argument("--speeds", type=_speeds, metavar="V1,V2,...",
                        help="the oracle at each of these speeds (mm/s), the planner printed once; per slice the "
                             "best of them (heat map with --png)")
+    p.add_argument("--delay-steps", type=int, default=0, metavar="K",
+                   help="set each step's speed from the flow factor K control steps back (default 0: the coming "
+                        "step's); a perfect reader of beads already laid")
     add_paired_arguments(p)
     p.add_argument("--env", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
                    help="an override for diwbench.make (JSON value), repeatable")
@@ -236,10 +283,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.speeds is not None:
             out = sweep_speeds(args.task, args.speeds, args.split, args.slices, args.seed, args.png,
-                               console=console, progress=not args.no_progress, env_overrides=dict(args.env))
+                               console=console, progress=not args.no_progress, env_overrides=dict(args.env),
+                               delay_steps=args.delay_steps)
         else:
             out = compare_with_planner(args.task, args.speed, args.split, args.slices, args.seed, args.png,
-                                       console=console, progress=not args.no_progress, env_overrides=dict(args.env))
+                                       console=console, progress=not args.no_progress, env_overrides=dict(args.env),
+                                       delay_steps=args.delay_steps)
     except (ValueError, KeyError) as err:
         console.print(f"[red]baselines.flow_oracle: {err}[/red]")
         return 2

@@ -29,6 +29,24 @@ def test_the_oracle_commands_the_speed_times_this_steps_flow_factor():
         flow_oracle.FlowOracleEnv(env, 3.0)
 
 
+def test_a_delayed_oracle_commands_the_speed_times_the_factor_k_steps_back():
+    env = diwbench.make("Outline-Tiny-Noisy-v0")
+    oracle = flow_oracle.FlowOracleEnv(env, 1.2, delay_steps=2)
+    st = jax.jit(oracle.reset_to)(jax.random.PRNGKey(4), 0)
+    step = jax.jit(oracle.step)
+    applied = []  # the factor each step applied, from the env's metrics
+    for t in range(6):
+        want = 1.0 if t < 2 else applied[t - 2]  # factor 1 before the first two steps
+        np.testing.assert_allclose(np.asarray(oracle.oracle_action(st)), [float(speed_action(1.2 * want)), 0.0],
+                                   atol=1e-5)
+        st = step(st, np.zeros(2, np.float32))
+        applied.append(float(st.metrics["flow_factor"]))
+    assert len(set(np.round(applied, 6))) > 1
+    for bad in (-1, 1.5, True, flow_oracle.MAX_DELAY_STEPS + 1):
+        with pytest.raises(ValueError, match="delay_steps must be an integer"):
+            flow_oracle.FlowOracleEnv(env, 1.2, delay_steps=bad)
+
+
 def test_cli_pairs_the_oracle_with_the_planner_at_one_speed_or_several(tmp_path, capsys):
     """(One test, so that --speeds is checked against the --speed print it already made.)"""
     common = ["--task", "Outline-Tiny-Noisy-v0", "--split", "all", "--slices", "2", "--env", "episode_limit=8",
@@ -45,6 +63,15 @@ def test_cli_pairs_the_oracle_with_the_planner_at_one_speed_or_several(tmp_path,
     # the oracle's speed follows the flow factor one for one, the planner's not at all
     assert r["flow_tracking"]["oracle"]["pooled_gain"] == pytest.approx(1.0, abs=1e-3)
     assert r["flow_tracking"]["planner"]["pooled_gain"] == pytest.approx(0.0, abs=1e-6)
+    late = tmp_path / "late.json"
+    assert flow_oracle.main(common + ["--speed", "1.2", "--delay-steps", "3", "--json", str(late)]) == 0
+    r_late = json.loads(late.read_text())
+    assert r_late["oracle_delay_steps"] == 3 and r["oracle_delay_steps"] == 0
+    assert r_late["slices"]["oracle_average_offset_mm"] != s["oracle_average_offset_mm"]  # it prints otherwise
+    np.testing.assert_allclose(r_late["slices"]["planner_average_offset_mm"], s["planner_average_offset_mm"])
+    assert r_late["flow_tracking"]["oracle"]["pooled_gain"] < 0.999  # it follows the past, not the coming step
+    assert flow_oracle.main(common + ["--speed", "1.2", "--delay-steps", "-1"]) == 2
+    assert "delay_steps must be an integer" in capsys.readouterr().err
     _check_speed_sweep(tmp_path, capsys, common)
     # a task without noise has nothing to cancel: a one-line error
     assert flow_oracle.main(["--task", "Outline-Tiny-v0", "--speed", "1.2", "--no-progress"]) == 2
