@@ -254,6 +254,26 @@ def test_observe_action_adds_the_last_executed_action_to_the_observation():
         diwbench.make(TASK, observe_action="yes")
 
 
+def test_action_history_observes_the_last_k_executed_actions_newest_first():
+    from diwbench.envs.observation import STATE_KEY
+
+    e = diwbench.make(TASK, observe_action=True, action_history=3)
+    assert e.observation_size[STATE_KEY] == (6,) and e.describe()["action_history"] == 3
+    st = e.reset_to(jax.random.PRNGKey(0), 0)
+    start = np.asarray(path_planner.action_for(1.0))
+    np.testing.assert_allclose(np.asarray(st.obs[STATE_KEY]), np.tile(start, 3), atol=1e-6)
+    step = jax.jit(e.step)
+    for a in ([0.3, 0.5], [-0.2, 2.0], [0.9, -0.1]):
+        st = step(st, jnp.array(a))
+    # newest first, each as executed (clipped); the oldest action has left the window
+    np.testing.assert_allclose(np.asarray(st.obs[STATE_KEY]), [0.9, -0.1, -0.2, 1.0, 0.3, 0.5], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(st.pipeline_state.last_action), [0.9, -0.1], atol=1e-6)
+    with pytest.raises(ValueError, match="needs observe_action=true"):
+        diwbench.make(TASK, action_history=3)
+    with pytest.raises(ValueError, match="action_history"):
+        diwbench.make(TASK, observe_action=True, action_history=0)
+
+
 def test_every_task_is_registered_with_brax():
     import brax.envs
 

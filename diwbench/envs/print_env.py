@@ -13,8 +13,9 @@ One control step (distance-based discretisation, Piovarci et al. 2022):
   its `substeps` substeps (the printing move gets the others).
   The step that ends the path lifts the nozzle and lets the deposit settle `final_settle_s`.
 Observation: {"pixels/view": (84, 84, 3)} in-situ view (diwbench.envs.observation); with
-  `observe_action`, also {"state": (2,)}: the action the env executed last (clipped to
-  [-1, 1]; after a reset, the planned speed's action and offset 0).
+  `observe_action`, also {"state": (2 K,)}: the K = `action_history` actions the env executed
+  last, newest first, (speed, offset) each (clipped to [-1, 1]; before the first step, the
+  planned speed's action and offset 0).
 Reward: the change of the privileged whole-bed score (diwbench.envs.reward) of the deposit
   (heightfield + particles still moving) divided by one step's bead area (w * 0.315 mm^2), so
   one step of perfectly placed bead earns about 1.
@@ -55,6 +56,8 @@ STEP_MM = 0.315
 MIN_SPEED_MM_S = 0.2
 MAX_SPEED_MM_S = 2.0
 MAX_OFFSET_MM = 0.315
+MAX_ACTION_HISTORY = 16
+"""The most executed actions an observation's "state" can hold (`action_history`)."""
 DEPOSIT_VIEWS = ("auto", "coverage", "height")
 """Choices of the view's deposit channel (PrintEnv's `deposit_view`)."""
 
@@ -66,8 +69,9 @@ class PrintState:
     sim: SimState of the deposition simulator. slice_index: int32 index into the env's slices.
     s: arc length (mm) reached along the route. offset: current sideways offset (mm).
     noise: flow-noise generator state. score: whole-bed score (mm^2) of the last deposit.
-    steps: control steps taken. key: PRNG key of the episode. last_action: (2,) the action
-    executed last, clipped to [-1, 1] (after a reset: the planned speed's, offset 0).
+    steps: control steps taken. key: PRNG key of the episode. recent_actions: (K, 2) the K
+    actions executed last, newest first, clipped to [-1, 1] (before the first step: the
+    planned speed's, offset 0); K is the env's action_history. `last_action` is its first row.
     """
 
     sim: SimState
@@ -78,7 +82,12 @@ class PrintState:
     score: jax.Array
     steps: jax.Array
     key: jax.Array
-    last_action: jax.Array
+    recent_actions: jax.Array
+
+    @property
+    def last_action(self) -> jax.Array:
+        """(..., 2) the action executed last (the first row of recent_actions)."""
+        return self.recent_actions[..., 0, :]
 
 
 def speed_action(speed_mm_s):
@@ -122,8 +131,11 @@ class PrintEnv(Env):
         "height" (height / height_scale_mm clipped to [0, 1]) or "auto" (the default: coverage
         for the outline task, height for infill).
       height_scale_mm: height (mm) shown as 1.0 in the "height" deposit view.
-      observe_action: add the last executed action to the observation under "state" (2,),
+      observe_action: add the last executed actions to the observation under "state",
         so that a memoryless policy knows the speed that laid the bead it sees.
+      action_history: how many of the last executed actions "state" holds (K, 1 to 16;
+        (2 K,), newest first): the view shows about 1.75 mm of bead behind the nozzle,
+        which the last 5 or 6 steps laid.
       std_weight: infill only, weight (mm^2 per mm) of the height-std term of the score.
       episode_limit: step limit suggested to training wrappers (`episode_length`).
     """
@@ -149,6 +161,7 @@ class PrintEnv(Env):
         height_scale_mm: float = 0.5,
         deposit_view: str = "auto",
         observe_action: bool = False,
+        action_history: int = 1,
         std_weight: float = 100.0,
         episode_limit: int = 1000,
         task_id: str = "",
@@ -177,6 +190,10 @@ class PrintEnv(Env):
         if not isinstance(observe_action, bool):
             raise ValueError(f"observe_action must be true or false, got {observe_action!r}")
         self.observe_action = observe_action
+        self.action_history = _integer("action_history", action_history, 1, MAX_ACTION_HISTORY)
+        if self.action_history > 1 and not observe_action:
+            raise ValueError(f"action_history ({self.action_history}) sets how many actions the observation's "
+                             "state holds: it needs observe_action=true")
         self.std_weight = _number("std_weight", std_weight, 0.0, 1e6, "mm^2/mm")
         self.episode_limit = _integer("episode_limit", episode_limit, 1, 1_000_000)
         if slices is None:
@@ -213,7 +230,7 @@ class PrintEnv(Env):
     def observation_size(self):
         size = {PIXELS_KEY: (84, 84, 3)}
         if self.observe_action:
-            size[STATE_KEY] = (2,)
+            size[STATE_KEY] = (2 * self.action_history,)
         return size
 
     @property
@@ -249,7 +266,7 @@ class PrintEnv(Env):
         pstate = PrintState(
             sim=sim_state, slice_index=index, s=route.first_s, offset=jnp.zeros(()),
             noise=self.noise_params.init(k_noise), score=jnp.zeros(()), steps=jnp.zeros((), jnp.int32),
-            key=k_ep, last_action=self._initial_action(),
+            key=k_ep, recent_actions=jnp.tile(self._initial_action()[None], (self.action_history, 1)),
         )
         deposit = sim_state.heightfield  # the empty bed: no particle is active yet
         C, T = self._coverage(deposit), self._target(route)
@@ -297,7 +314,8 @@ class PrintEnv(Env):
             sim=sim_state, s=s_after, offset=jnp.where(travel, 0.0, offset),
             noise=jax.tree_util.tree_map(lambda a, b: jnp.where(finished, a, b), ps.noise, noise_state),
             score=score, steps=ps.steps + jnp.where(finished, 0, 1),
-            last_action=jnp.where(finished, ps.last_action, action),
+            recent_actions=jnp.where(finished, ps.recent_actions,
+                                     jnp.concatenate([action[None], ps.recent_actions[:-1]])),
         )
         obs = self._observation(new_ps, route, deposit, T)
         metrics = self._metrics(new_ps, route, deposit, C, T, jnp.where(finished, 1.0, factor))
@@ -354,7 +372,7 @@ class PrintEnv(Env):
         return pixels_observation(
             deposit, T, route.path.astype(jnp.float32), ps.sim.nozzle_pos[:2],
             heading, bed_size_mm=self.sim.config.bed_size_mm, height_threshold_mm=threshold,
-            height_scale_mm=self.height_scale_mm, state=ps.last_action if self.observe_action else None,
+            height_scale_mm=self.height_scale_mm, state=ps.recent_actions.reshape(-1) if self.observe_action else None,
         )
 
     def _metrics(self, ps: PrintState, route, deposit, C, T, factor) -> dict[str, jax.Array]:
@@ -377,6 +395,7 @@ class PrintEnv(Env):
             "substeps": cfg.substeps, "travel_substeps": self.travel_substeps,
             "final_settle_s": self.final_settle_s, "episode_limit": self.episode_limit,
             "deposit_view": self.deposit_view, "observe_action": self.observe_action,
+            "action_history": self.action_history,
         }
 
 
