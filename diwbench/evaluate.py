@@ -157,8 +157,9 @@ def print_slices(
 def flow_tracking(speed_mm_s, flow_factor, steps) -> dict[str, np.ndarray | float]:
     """How much of the flow noise a controller's speed follows. A bead's volume per mm is
     flow / speed, so a speed of c * (flow factor) cancels the noise: log speed rises one for
-    one with log factor. Per print i, over its first steps[i] steps, the least-squares slope of
-    log speed on log factor ("gain" (N,): 1 for the flow oracle, 0 for a constant speed) and
+    one with log factor. Per print i, over its first steps[i] steps (those with flow), the
+    least-squares slope of log speed on log factor ("gain" (N,): 1 for the flow oracle, 0 for
+    a constant speed) and
     their correlation ("correlation" (N,)); "pooled_gain" and "pooled_correlation" fit all
     prints at once with each print's means removed (so a slice's own speed level does not
     count). speed_mm_s, flow_factor: (N, T) per step (`print_slices`); steps: (N,) ints."""
@@ -166,11 +167,10 @@ def flow_tracking(speed_mm_s, flow_factor, steps) -> dict[str, np.ndarray | floa
     n = np.asarray(steps).reshape(-1)
     if v.shape != f.shape or v.ndim != 2 or n.shape != (v.shape[0],):
         raise ValueError(f"speed_mm_s and flow_factor must be (N, T) and steps (N,), got {v.shape}, {f.shape}, {n.shape}")
-    if (v <= 0).any() or (f <= 0).any():
-        raise ValueError("speed_mm_s and flow_factor must be > 0 (log-linear fit)")
-    mask = np.arange(v.shape[1])[None, :] < n[:, None]
+    # steps without flow (a factor at the noise model's floor of 0) lay no bead: left out of the fit
+    mask = (np.arange(v.shape[1])[None, :] < n[:, None]) & (f > 0) & (v > 0)
     count = np.maximum(mask.sum(axis=1, keepdims=True), 1)
-    x, y = np.log(f), np.log(v)
+    x, y = np.log(np.where(mask, f, 1.0)), np.log(np.where(mask, v, 1.0))
     x = np.where(mask, x - (x * mask).sum(axis=1, keepdims=True) / count, 0.0)
     y = np.where(mask, y - (y * mask).sum(axis=1, keepdims=True) / count, 0.0)
     sxx, syy, sxy = (x * x).sum(axis=1), (y * y).sum(axis=1), (x * y).sum(axis=1)

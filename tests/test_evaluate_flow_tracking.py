@@ -36,5 +36,14 @@ def test_noisy_speed_gives_a_gain_below_one_and_a_constant_flow_no_gain():
 def test_bad_input_is_named():
     with pytest.raises(ValueError, match="must be \\(N, T\\) and steps \\(N,\\)"):
         flow_tracking(np.ones((2, 5)), np.ones((2, 4)), [5, 5])
-    with pytest.raises(ValueError, match="> 0"):
-        flow_tracking(np.zeros((1, 5)), np.ones((1, 5)), [5])
+
+
+
+def test_steps_without_flow_are_left_out():
+    rng = np.random.default_rng(2)
+    f = np.exp(0.1 * rng.standard_normal((1, 40)))
+    v = 1.2 * f ** 0.6
+    f0 = f.copy()
+    f0[0, ::7] = 0.0  # the noise model's floor (min_factor 0): no bead, no log
+    t = flow_tracking(v, f0, [40])
+    assert t["gain"][0] == pytest.approx(0.6) and np.isfinite(t["pooled_gain"])
