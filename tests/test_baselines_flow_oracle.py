@@ -14,11 +14,12 @@ from baselines.path_planner import speed_action
 def test_the_oracle_commands_the_speed_times_this_steps_flow_factor():
     env = diwbench.make("Outline-Tiny-Noisy-v0")
     oracle = flow_oracle.FlowOracleEnv(env, 1.2)
-    st = env.reset_to(jax.random.PRNGKey(4), 0)
+    st = jax.jit(env.reset_to)(jax.random.PRNGKey(4), 0)
+    step = jax.jit(env.step)
     factors = []
     for _ in range(3):  # the factor the env's own step applies: the metric of the step
         a = np.asarray(oracle.oracle_action(st))
-        st_next = env.step(st, a)
+        st_next = step(st, a)
         f = float(st_next.metrics["flow_factor"])
         np.testing.assert_allclose(a, [float(speed_action(1.2 * f)), 0.0], atol=1e-5)
         factors.append(f)
@@ -63,13 +64,7 @@ def test_cli_pairs_the_oracle_with_the_planner_at_one_speed_or_several(tmp_path,
     # the oracle's speed follows the flow factor one for one, the planner's not at all
     assert r["flow_tracking"]["oracle"]["pooled_gain"] == pytest.approx(1.0, abs=1e-3)
     assert r["flow_tracking"]["planner"]["pooled_gain"] == pytest.approx(0.0, abs=1e-6)
-    late = tmp_path / "late.json"
-    assert flow_oracle.main(common + ["--speed", "1.2", "--delay-steps", "3", "--json", str(late)]) == 0
-    r_late = json.loads(late.read_text())
-    assert r_late["oracle_delay_steps"] == 3 and r["oracle_delay_steps"] == 0
-    assert r_late["slices"]["oracle_average_offset_mm"] != s["oracle_average_offset_mm"]  # it prints otherwise
-    np.testing.assert_allclose(r_late["slices"]["planner_average_offset_mm"], s["planner_average_offset_mm"])
-    assert r_late["flow_tracking"]["oracle"]["pooled_gain"] < 0.999  # it follows the past, not the coming step
+    assert r["oracle_delay_steps"] == 0  # (the delayed oracle's steps: the test above)
     assert flow_oracle.main(common + ["--speed", "1.2", "--delay-steps", "-1"]) == 2
     assert "delay_steps must be an integer" in capsys.readouterr().err
     _check_speed_sweep(tmp_path, capsys, common)

@@ -238,36 +238,27 @@ def test_deposit_view_shows_coverage_or_height_and_rejects_other_names():
         diwbench.make(TASK, deposit_view="heights")
 
 
-def test_observe_action_adds_the_last_executed_action_to_the_observation():
+def test_observe_action_adds_the_last_k_executed_actions_newest_first():
     from diwbench.envs.observation import STATE_KEY
 
-    e = diwbench.make(TASK, observe_action=True)
-    assert e.observation_size == {PIXELS_KEY: (84, 84, 3), STATE_KEY: (2,)}
+    one = diwbench.make(TASK, observe_action=True)
+    assert one.observation_size == {PIXELS_KEY: (84, 84, 3), STATE_KEY: (2,)} and one.action_history == 1
     assert STATE_KEY not in env().observation_size  # off by default
-    st = e.reset_to(jax.random.PRNGKey(0), 0)
-    np.testing.assert_allclose(np.asarray(st.obs[STATE_KEY]), np.asarray(path_planner.action_for(1.0)), atol=1e-6)
-    st = jax.jit(e.step)(st, jnp.array([0.3, 1.7]))  # executed as clipped: offset channel 1
-    assert st.obs[STATE_KEY].dtype == jnp.float32
-    np.testing.assert_allclose(np.asarray(st.obs[STATE_KEY]), [0.3, 1.0], atol=1e-6)
-    assert e.describe()["observe_action"] is True
-    with pytest.raises(ValueError, match="observe_action must be true or false"):
-        diwbench.make(TASK, observe_action="yes")
-
-
-def test_action_history_observes_the_last_k_executed_actions_newest_first():
-    from diwbench.envs.observation import STATE_KEY
-
+    assert one.describe()["observe_action"] is True
     e = diwbench.make(TASK, observe_action=True, action_history=3)
     assert e.observation_size[STATE_KEY] == (6,) and e.describe()["action_history"] == 3
     st = e.reset_to(jax.random.PRNGKey(0), 0)
-    start = np.asarray(path_planner.action_for(1.0))
+    start = np.asarray(path_planner.action_for(1.0))  # before the first step: the planned speed, offset 0
     np.testing.assert_allclose(np.asarray(st.obs[STATE_KEY]), np.tile(start, 3), atol=1e-6)
     step = jax.jit(e.step)
-    for a in ([0.3, 0.5], [-0.2, 2.0], [0.9, -0.1]):
+    for a in ([0.3, 0.5], [-0.2, 1.7], [0.9, -0.1]):
         st = step(st, jnp.array(a))
-    # newest first, each as executed (clipped); the oldest action has left the window
+    assert st.obs[STATE_KEY].dtype == jnp.float32
+    # newest first, each as executed (clipped: offset channel 1); the oldest has left the window
     np.testing.assert_allclose(np.asarray(st.obs[STATE_KEY]), [0.9, -0.1, -0.2, 1.0, 0.3, 0.5], atol=1e-6)
     np.testing.assert_allclose(np.asarray(st.pipeline_state.last_action), [0.9, -0.1], atol=1e-6)
+    with pytest.raises(ValueError, match="observe_action must be true or false"):
+        diwbench.make(TASK, observe_action="yes")
     with pytest.raises(ValueError, match="needs observe_action=true"):
         diwbench.make(TASK, action_history=3)
     with pytest.raises(ValueError, match="action_history"):
