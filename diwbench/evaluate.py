@@ -105,7 +105,6 @@ def print_slices(
     state = reset(episode_keys(key, idx), jnp.asarray(idx))
     steps = np.zeros(len(idx), np.int32)
     ret = np.zeros(len(idx), np.float64)
-    speed_sum = np.zeros(len(idx), np.float64)
     path, speeds, factors = [], [], []
     cover, views = [], []
     done_before = np.zeros(len(idx), bool)
@@ -120,11 +119,9 @@ def print_slices(
         done = np.asarray(done) > 0.5  # (chunk, N)
         ret += np.asarray(rew, np.float64).sum(axis=0)
         path.append(np.asarray(pos).transpose(1, 0, 2))
-        speed = np.asarray(speed, np.float64)
-        speeds.append(speed.T)
+        speeds.append(np.asarray(speed).T)
         factors.append(np.asarray(factor).T)
         for j in range(done.shape[0]):
-            speed_sum += np.where(done_before, 0.0, speed[j])  # steps taken before finishing
             newly = done[j] & ~done_before
             steps[newly] = t + j + 1
             done_before |= done[j]
@@ -138,12 +135,13 @@ def print_slices(
     out["steps"] = steps
     out["return"] = ret
     out["score"] = np.asarray(state.pipeline_state.score) * env.reward_scale
-    out["mean_speed_mm_s"] = speed_sum / np.maximum(steps, 1)
     out["done"] = done_before
     out["slice_index"] = idx
     nozzle = np.concatenate(path, axis=1)
     out["nozzle_xyz"] = nozzle
     out["speed_mm_s"] = np.concatenate(speeds, axis=1).astype(np.float32)
+    taken = np.arange(out["speed_mm_s"].shape[1])[None, :] < steps[:, None]  # the steps before finishing
+    out["mean_speed_mm_s"] = (out["speed_mm_s"] * taken).sum(axis=1, dtype=np.float64) / np.maximum(steps, 1)
     out["flow_factor"] = np.concatenate(factors, axis=1)
     if record:
         out["coverage_frames"] = np.concatenate(cover, axis=1)
