@@ -31,7 +31,7 @@ def episode_keys(key: jax.Array, slice_indices) -> jax.Array:
 
 
 @functools.lru_cache(maxsize=8)
-def _compiled(env, policy_fn, chunk: int, record: bool):
+def _compiled(env, policy_fn, chunk: int, record: bool, per_step: Callable | None):
     reset = jax.jit(jax.vmap(env.reset_to))
 
     def run_chunk(state, key):
@@ -44,7 +44,9 @@ def _compiled(env, policy_fn, chunk: int, record: bool):
                 deposit = jax.vmap(env.sim.deposit)(st.pipeline_state.sim)
                 frames = (deposit > env.coverage_threshold_mm, st.obs["pixels/view"].astype(jnp.float16))
             speed = action_speed(st.pipeline_state.last_action[:, 0])  # the speed this step commanded
-            return st, (st.pipeline_state.sim.nozzle_pos, st.done, st.reward, speed, st.metrics["flow_factor"], frames)
+            extra = per_step(st) if per_step is not None else ()
+            return st, (st.pipeline_state.sim.nozzle_pos, st.done, st.reward, speed, st.metrics["flow_factor"], frames,
+                        extra)
 
         return jax.lax.scan(body, state, jax.random.split(key, chunk))
 
@@ -77,6 +79,7 @@ def print_slices(
     on_chunk: Callable[[int, int, int], None] | None = None,
     keep_deposit: bool = False,
     record: bool = False,
+    per_step: Callable | None = None,
 ) -> dict[str, np.ndarray]:
     """Print each slice of `slice_indices` once with `policy_fn` (all in one batch).
 
@@ -89,7 +92,9 @@ def print_slices(
     "nozzle_xyz" (N, T, 3) mm, the nozzle after every step; with `keep_deposit`, also
     "deposit" (N, R, R) mm heights and "target" (N, R, R); with `record`, per-step frames
     "coverage_frames" (N, T, R, R) bool and "view_frames" (N, T, 84, 84, 3) float16 (for
-    videos; host memory grows with T). `on_chunk(steps, max_steps, n_done)` reports progress.
+    videos; host memory grows with T); with `per_step(state) -> (N, ...) array`, a function of
+    the batched env state after each step (traced in the loop, so only what it returns is kept),
+    "per_step" (N, T, ...). `on_chunk(steps, max_steps, n_done)` reports progress.
     """
     idx = np.asarray(slice_indices, np.int32).reshape(-1)
     if idx.size == 0:
@@ -101,18 +106,20 @@ def print_slices(
         raise ValueError(f"max_steps must be >= 1, got {limit}")
     # the largest chunk <= `chunk` that divides the limit, so exactly `limit` steps run at most
     chunk = max(c for c in range(1, min(int(chunk), limit) + 1) if limit % c == 0)
-    reset, run_chunk = _compiled(env, policy_fn, chunk, bool(record))
+    reset, run_chunk = _compiled(env, policy_fn, chunk, bool(record), per_step)
     state = reset(episode_keys(key, idx), jnp.asarray(idx))
     steps = np.zeros(len(idx), np.int32)
     ret = np.zeros(len(idx), np.float64)
     path, speeds, factors = [], [], []
-    cover, views = [], []
+    cover, views, extras = [], [], []
     done_before = np.zeros(len(idx), bool)
     k = jax.random.fold_in(key, 2**20)
     t = 0
     while t < limit:
         k, kc = jax.random.split(k)
-        state, (pos, done, rew, speed, factor, frames) = run_chunk(state, kc)
+        state, (pos, done, rew, speed, factor, frames, extra) = run_chunk(state, kc)
+        if per_step is not None:
+            extras.append(np.asarray(extra).swapaxes(0, 1))
         if record:
             cover.append(np.asarray(frames[0]).swapaxes(0, 1))
             views.append(np.asarray(frames[1]).swapaxes(0, 1))
@@ -146,6 +153,8 @@ def print_slices(
     if record:
         out["coverage_frames"] = np.concatenate(cover, axis=1)
         out["view_frames"] = np.concatenate(views, axis=1)
+    if per_step is not None:
+        out["per_step"] = np.concatenate(extras, axis=1)
     if keep_deposit:
         out["deposit"] = np.asarray(jax.vmap(env.sim.deposit)(state.pipeline_state.sim))
         out["target"] = np.asarray(env.routes.target[jnp.asarray(idx)])
