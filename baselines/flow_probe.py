@@ -136,7 +136,7 @@ def heading_change(nozzle_xyz, steps_back: int = VIEW_STEPS) -> np.ndarray:
 
 
 def probe(widths, flow_factor, steps, max_lag: int = DEFAULT_MAX_LAG, history: int = DEFAULT_HISTORY,
-          ridge: float = RIDGE, turn_rad=None, straight_rad: float = STRAIGHT_RAD) -> dict[str, Any]:
+          ridge: float = RIDGE, turn_rad=None, straight_rad: float = STRAIGHT_RAD, frames: int = 1) -> dict[str, Any]:
     """The two regressions of the module doc on one set of prints.
 
     widths: (N, T, C) column widths after each step (mm); flow_factor: (N, T) the factor of each
@@ -147,17 +147,19 @@ def probe(widths, flow_factor, steps, max_lag: int = DEFAULT_MAX_LAG, history: i
     K = 1..max_lag, "log_factor_std" (the coming factor's spread), "feature_mean" and
     "feature_std" (the mean and the mean per-column spread of x), "equivalent_delay_steps" (the delay at which the readers' R^2 falls to the
     view's at k = 0, linearly interpolated; 0 if the view beats the 1-step reader, max_lag if no
-    reader is that poor), and the sample counts. With `turn_rad` (N, T), the heading change
+    reader is that poor, which "equivalent_delay_is_lower_bound" then says), and the sample counts. With `turn_rad` (N, T), the heading change
     behind each view (`heading_change`), the view's regression is also fitted and tested apart
     on the straight samples (turn < straight_rad) and the turning ones: "straight" and
-    "turning", each {"view_r2", "n_train", "n_test"}, or an "error" where one has too few."""
+    "turning", each {"view_r2", "n_train", "n_test"}, or an "error" where one has too few. With
+    `frames` = M > 1, the features are the profiles of this view and the M - 1 before it (a
+    reader with M views of memory; samples start at t = M - 1)."""
     w = np.asarray(widths, np.float64)
     f = np.asarray(flow_factor, np.float64)
     n = np.asarray(steps).reshape(-1)
     if w.ndim != 3 or f.shape != w.shape[:2] or n.shape != (w.shape[0],):
         raise ValueError(f"widths must be (N, T, C), flow_factor (N, T) and steps (N,), got "
                          f"{w.shape}, {f.shape}, {n.shape}")
-    for name, value, lo in (("max_lag", max_lag, 1), ("history", history, 1)):
+    for name, value, lo in (("max_lag", max_lag, 1), ("history", history, 1), ("frames", frames, 1)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
             raise ValueError(f"{name} must be an integer >= {lo}, got {value!r}")
     if w.shape[0] < 2:
@@ -166,7 +168,7 @@ def probe(widths, flow_factor, steps, max_lag: int = DEFAULT_MAX_LAG, history: i
     first = max_lag + history - 1  # the earliest t + 1 whose every regressor exists
     rows_i, rows_t = [], []
     for i in range(w.shape[0]):  # (a host loop over a few dozen prints, once)
-        for t in range(first - 1, int(n[i]) - 1):
+        for t in range(max(first, frames) - 1, int(n[i]) - 1):
             if np.all(f[i, t + 2 - max_lag - history:t + 2] > 0):
                 rows_i.append(i)
                 rows_t.append(t)
@@ -175,7 +177,7 @@ def probe(widths, flow_factor, steps, max_lag: int = DEFAULT_MAX_LAG, history: i
     if train.sum() < 2 or (~train).sum() < 2:
         raise ValueError(f"too few usable steps to fit and test ({int(train.sum())}, {int((~train).sum())}): "
                          "print longer slices or more of them")
-    x = w[ii, tt]
+    x = np.concatenate([w[ii, tt - m] for m in range(frames)], axis=1)  # this view's profile, then older ones
     view = [ridge_r2(x[train], logf[ii, tt + 1 - k][train], x[~train], logf[ii, tt + 1 - k][~train], ridge)
             for k in range(max_lag + 1)]
     target = logf[ii, tt + 1]
@@ -187,7 +189,8 @@ def probe(widths, flow_factor, steps, max_lag: int = DEFAULT_MAX_LAG, history: i
             "log_factor_std": float(target.std()), "feature_std": float(x.std(axis=0).mean()),
             "feature_mean": float(x.mean()),
             "delays": list(range(1, max_lag + 1)), "equivalent_delay_steps": _equivalent_delay(view[0], reader),
-            "n_train": int(train.sum()), "n_test": int((~train).sum()), "n_features": int(w.shape[2]),
+            "equivalent_delay_is_lower_bound": bool(view[0] < reader[-1]),
+            "n_train": int(train.sum()), "n_test": int((~train).sum()), "n_features": int(x.shape[1]), "frames": int(frames),
             "history": int(history), **_by_path_shape(x, logf, ii, tt, train, max_lag, ridge, turn_rad,
                                                        straight_rad, w.shape[:2])}
 
@@ -223,7 +226,7 @@ def _equivalent_delay(r2: float, reader: list[float]) -> float:
 def run_probe(task: str = "Outline-Noisy-v0", split: str = "train", max_slices: int | None = 16, seed: int = 0,
               max_lag: int = DEFAULT_MAX_LAG, history: int = DEFAULT_HISTORY, band_mm: float = DEFAULT_BAND_MM,
               measure: str = "width", png: str | None = None, console=None, progress: bool = True,
-              env_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+              env_overrides: dict[str, Any] | None = None, frames: int = 1) -> dict[str, Any]:
     """Print `split` of `task` with the path planner under flow noise draw `seed` and probe the
     views (module doc). JSON-ready result."""
     from rich.console import Console
@@ -242,13 +245,18 @@ def run_probe(task: str = "Outline-Noisy-v0", split: str = "train", max_slices: 
         res = print_slices(env, planner, idx, jax.random.PRNGKey(seed), on_chunk=on_chunk,
                            per_step=per_step)
     out = probe(res["per_step"], res["flow_factor"], res["steps"], max_lag, history,
-                turn_rad=heading_change(res["nozzle_xyz"]))
+                turn_rad=heading_change(res["nozzle_xyz"]), frames=frames)
     result = {**_head(task, env, SPLITS[split], seed, len(idx), env_overrides), "band_mm": band_mm, "measure": measure,
               "deposit_view": env.deposit_view, **out}
     if png:
         plot_probe(result, png)
         result["png"] = png
     return result
+
+
+def _delay_text(result: dict[str, Any]) -> str:
+    more = "more than " if result["equivalent_delay_is_lower_bound"] else ""
+    return f"{more}{result['equivalent_delay_steps']:.1f} steps"
 
 
 def plot_probe(result: dict[str, Any], path: str) -> None:
@@ -260,13 +268,15 @@ def plot_probe(result: dict[str, Any], path: str) -> None:
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     ax.plot(result["lags"], result["view_r2"], "o-", label="view -> log factor k steps back")
+    for name, style in (("straight", "^-"), ("turning", "v-")):
+        if "view_r2" in result.get(name, {}):
+            ax.plot(result["lags"], result[name]["view_r2"], style, ms=4, lw=0.8, label=f"view, {name} path only")
     ax.plot(result["delays"], result["reader_r2"], "s--", label="true factors >= K back -> coming factor")
     ax.axhline(result["view_r2"][0], color="grey", lw=0.8, ls=":")
     ax.set_xlabel("lag k / reader delay K (control steps of 0.315 mm)")
     ax.set_ylabel("R$^2$ on held-back prints")
     ax.set_title(f"{result['task']} {result['split']}, {result['deposit_view']} view, {result['measure']}: "
-                 f"worth a reader "
-                 f"{result['equivalent_delay_steps']:.1f} steps late", fontsize=10)
+                 f"worth a reader {_delay_text(result)} late", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -284,6 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="flow noise draw")
     p.add_argument("--max-lag", type=int, default=DEFAULT_MAX_LAG, help="largest lag / reader delay (steps)")
     p.add_argument("--history", type=int, default=DEFAULT_HISTORY, help="past factors a reader regresses on")
+    p.add_argument("--frames", type=int, default=1, help="views a reader regresses on: this one and the M - 1 before")
     p.add_argument("--band-mm", type=float, default=DEFAULT_BAND_MM, help="half-width of the band around the path")
     p.add_argument("--measure", default="width", choices=MEASURES,
                    help="per column: bead width (mm) or, with a height view, cross-section (mm^2)")
@@ -301,7 +312,8 @@ def main(argv: list[str] | None = None) -> int:
     console = Console(stderr=True)
     try:
         result = run_probe(args.task, args.split, args.slices, args.seed, args.max_lag, args.history, args.band_mm,
-                           args.measure, args.png, console, not args.no_progress, dict(args.env))
+                           args.measure, args.png, console, not args.no_progress, dict(args.env),
+                           args.frames)
     except (ValueError, KeyError) as e:
         console.print(f"[red]error:[/red] {e.args[0] if e.args else e}")
         return 2
@@ -314,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
                        for k in ("straight", "turning") if "view_r2" in result.get(k, {}))
     console.print(f"view R^2 for the coming factor {result['view_r2'][0]:.3f}, for the step just taken "
                   f"{result['view_r2'][1]:.3f}; a perfect reader 1 step late {result['reader_r2'][0]:.3f}: "
-                  f"the view is worth a reader {result['equivalent_delay_steps']:.1f} steps late"
+                  f"the view is worth a reader {_delay_text(result)} late"
                   + (f"; on the path's straight stretches and turns: {shapes}" if shapes else ""))
     return 0
 

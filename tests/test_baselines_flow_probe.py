@@ -45,8 +45,12 @@ def test_probe_recovers_the_lags_a_synthetic_view_shows_and_the_readers_of_an_ar
     np.testing.assert_allclose(r["view_r2"][1:5], 1.0, atol=1e-6)
     assert r["view_r2"][0] == pytest.approx(phi**2, abs=0.05)
     np.testing.assert_allclose(r["reader_r2"], phi ** (2 * np.arange(1, 7)), atol=0.05)
-    assert r["equivalent_delay_steps"] == pytest.approx(1.0, abs=0.3)
+    assert r["equivalent_delay_steps"] == pytest.approx(1.0, abs=0.3) and not r["equivalent_delay_is_lower_bound"]
     assert r["n_train"] + r["n_test"] == n * (t - 1 - (6 + 3 - 2)) and r["n_features"] == 4
+    # with 3 views of memory a single column shows lags 1, 2 and 3
+    r3 = flow_probe.probe(widths[..., :1], np.exp(logf), np.full(n, t), max_lag=6, history=3, ridge=1e-9, frames=3)
+    np.testing.assert_allclose(r3["view_r2"][1:4], 1.0, atol=1e-6)
+    assert r3["view_r2"][4] < 0.9 and r3["n_features"] == 3 and r3["frames"] == 3
 
 
 def test_heading_change_spans_the_moves_behind_each_step():
@@ -95,6 +99,8 @@ def test_probe_rejects_bad_input_by_name():
         flow_probe.probe(w[0], f, n)
     with pytest.raises(ValueError, match="max_lag must be an integer"):
         flow_probe.probe(w, f, n, max_lag=0)
+    with pytest.raises(ValueError, match="frames must be an integer"):
+        flow_probe.probe(w, f, n, frames=0)
     with pytest.raises(ValueError, match="history must be an integer"):
         flow_probe.probe(w, f, n, history=1.5)
     with pytest.raises(ValueError, match="at least 2 prints"):
