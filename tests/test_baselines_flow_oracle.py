@@ -48,8 +48,8 @@ def test_a_delayed_oracle_commands_the_speed_times_the_factor_k_steps_back():
             flow_oracle.FlowOracleEnv(env, 1.2, delay_steps=bad)
 
 
-def test_cli_pairs_the_oracle_with_the_planner_at_one_speed_or_several(tmp_path, capsys):
-    """(One test, so that --speeds is checked against the --speed print it already made.)"""
+def test_cli_pairs_the_oracle_with_the_planner_at_one_speed_or_several(tmp_path, capsys, monkeypatch):
+    """(One test, so that the --speeds checks after it share its slices.)"""
     common = ["--task", "Outline-Tiny-Noisy-v0", "--split", "all", "--slices", "2", "--env", "episode_limit=8",
               "--no-progress"]
     out = tmp_path / "oracle.json"
@@ -67,32 +67,39 @@ def test_cli_pairs_the_oracle_with_the_planner_at_one_speed_or_several(tmp_path,
     assert r["oracle_delay_steps"] == 0  # (the delayed oracle's steps: the test above)
     assert flow_oracle.main(common + ["--speed", "1.2", "--delay-steps", "-1"]) == 2
     assert "delay_steps must be an integer" in capsys.readouterr().err
-    _check_speed_sweep(tmp_path, capsys, common)
+    _check_speed_sweep(tmp_path, capsys, common, monkeypatch)
     # a task without noise has nothing to cancel: a one-line error
     assert flow_oracle.main(["--task", "Outline-Tiny-v0", "--speed", "1.2", "--no-progress"]) == 2
     assert "no flow noise" in capsys.readouterr().err
 
 
-def _check_speed_sweep(tmp_path, capsys, common):
-    """--speeds: each row is what --speed gives at that speed (same draws, same batches), and
-    the best per slice is the row that gains most there."""
+def _check_speed_sweep(tmp_path, capsys, common, monkeypatch):
+    """--speeds on known per-slice offsets (the prints replaced, so no more compiling: each row
+    is the --speed print at that speed by construction, the same _print on the same slices and
+    seed, which the calls check): per speed the paired statistics, per slice the best speed."""
+    offsets = {None: [0.10, 0.20], 0.9: [0.08, 0.25], 1.2: [0.12, 0.15]}  # planner, oracle at 0.9, at 1.2
+    calls = []
+
+    def fake_print(env, policy_fn, idx, seed, console, progress, label):
+        speed = getattr(env, "speed_mm_s", None)
+        calls.append((speed, seed, list(idx)))
+        console.print(label)
+        o = np.asarray(offsets[speed])
+        return {"average_offset_mm": o, "under_mm": o / 2, "over_mm": o / 2}
+
+    monkeypatch.setattr(flow_oracle, "_print", fake_print)
     out, png = tmp_path / "sweep.json", tmp_path / "sweep.png"
     assert flow_oracle.main(common + ["--speeds", "0.9,1.2", "--json", str(out), "--png", str(png)]) == 0
+    assert calls == [(None, 0, [0, 1]), (0.9, 0, [0, 1]), (1.2, 0, [0, 1])]
     r = json.loads(out.read_text())
     assert r["speeds_mm_s"] == [0.9, 1.2] and r["n_slices"] == 2 and png.stat().st_size > 3_000
-    d = np.asarray(r["slices"]["improvement_mm"])
-    assert d.shape == (2, 2)
-    one = json.loads((tmp_path / "oracle.json").read_text())  # --speed 1.2 above, same slices and draws
-    np.testing.assert_allclose(d[1], one["slices"]["improvement_mm"], atol=1e-7)
-    np.testing.assert_allclose(r["slices"]["planner_average_offset_mm"], one["slices"]["planner_average_offset_mm"])
-    np.testing.assert_allclose(r["slices"]["best_improvement_mm"], d.max(axis=0))
-    assert r["slices"]["best_speed_mm_s"] == [[0.9, 1.2][k] for k in d.argmax(axis=0)]
-    assert r["best_per_slice"]["n_improved"] == int(np.sum(d.max(axis=0) > 0))
-    counts = [(int(np.sum(k > 0)), float(np.mean(k))) for k in d]  # the most slices, then the largest mean
-    assert r["best_single_speed_mm_s"] == [0.9, 1.2][max(range(2), key=lambda i: counts[i])]
-    for row, k in zip(r["per_speed"], d):
-        assert row["n_improved"] == int(np.sum(k > 0)) and row["average_offset"]["n"] == 2
-        assert row["slices_lost"] == [i for i in range(2) if k[i] <= 0]
+    np.testing.assert_allclose(r["slices"]["improvement_mm"], [[0.02, -0.05], [-0.02, 0.05]], atol=1e-12)
+    np.testing.assert_allclose(r["slices"]["best_improvement_mm"], [0.02, 0.05], atol=1e-12)
+    assert r["slices"]["best_speed_mm_s"] == [0.9, 1.2] and r["best_per_slice"]["n_improved"] == 2
+    assert [row["n_improved"] for row in r["per_speed"]] == [1, 1]
+    assert [row["slices_lost"] for row in r["per_speed"]] == [[1], [0]]
+    assert r["best_single_speed_mm_s"] == 1.2  # one slice each: the larger mean gain (+0.015 mm) wins
+    assert all(row["average_offset"]["n"] == 2 for row in r["per_speed"])
     assert "best speed per slice" in capsys.readouterr().err
     # bad speeds: one line that names them, before anything is printed
     assert flow_oracle.main(common + ["--speeds", "1.2,1.2"]) == 2
