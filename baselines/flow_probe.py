@@ -58,18 +58,15 @@ STRAIGHT_RAD = 0.05  # a view is "straight" where the travel turned less than th
 RIDGE = 1e-3  # ridge strength relative to the mean feature variance (features are standardised)
 
 
-def rear_columns_mask(band_mm: float = DEFAULT_BAND_MM) -> np.ndarray:
-    """(84, C) 0/1 rows within `band_mm` (mm) of the path, and the C columns behind the masked
-    centre of the view (along travel, u < 0), as (row mask (84,), column indices (C,))."""
-    from baselines.width_feedback import _nonneg
-    from diwbench.envs.observation import MASK_FRACTION, VIEW_MM, VIEW_PIXELS, mask_bounds, view_offsets_mm
+def rear_columns_mask(band_mm: float = DEFAULT_BAND_MM) -> tuple[np.ndarray, np.ndarray]:
+    """(row mask (84,) 0/1, column indices (C,)): the view rows within `band_mm` (mm) of the
+    path and the C columns behind the masked centre (along travel, u < 0): the width-feedback
+    law's window (`width_feedback.window_mask`) stretched to the view's rear edge."""
+    from baselines.width_feedback import window_mask
+    from diwbench.envs.observation import VIEW_MM
 
-    band_mm = _nonneg("band_mm", band_mm, VIEW_MM / 2)
-    if band_mm == 0.0:
-        raise ValueError(f"band_mm must be > 0, got {band_mm}")
-    _, v = view_offsets_mm(VIEW_MM, VIEW_PIXELS)
-    lo, _ = mask_bounds(VIEW_PIXELS, MASK_FRACTION)
-    return (np.abs(v[:, 0]) <= band_mm).astype(np.float32), np.arange(lo)
+    window = window_mask(window_mm=VIEW_MM / 2, band_mm=band_mm)
+    return window.any(axis=1).astype(np.float32), np.flatnonzero(window.any(axis=0))
 
 
 def column_profile(env, band_mm: float = DEFAULT_BAND_MM, measure: str = "width"):
@@ -165,14 +162,12 @@ def probe(widths, flow_factor, steps, max_lag: int = DEFAULT_MAX_LAG, history: i
     if w.shape[0] < 2:
         raise ValueError(f"need at least 2 prints (one to fit, one to test), got {w.shape[0]}")
     logf = np.log(np.where(f > 0, f, 1.0))
-    first = max_lag + history - 1  # the earliest t + 1 whose every regressor exists
-    rows_i, rows_t = [], []
-    for i in range(w.shape[0]):  # (a host loop over a few dozen prints, once)
-        for t in range(max(first, frames) - 1, int(n[i]) - 1):
-            if np.all(f[i, t + 2 - max_lag - history:t + 2] > 0):
-                rows_i.append(i)
-                rows_t.append(t)
-    ii, tt = np.asarray(rows_i, int), np.asarray(rows_t, int)
+    span = max_lag + history  # factors t + 2 - span .. t + 1 are read for sample t
+    t = np.arange(f.shape[1] - 1)
+    no_flow = np.concatenate([np.zeros((f.shape[0], 1), int), np.cumsum(f <= 0, axis=1)], axis=1)
+    in_window = no_flow[:, t + 2] - no_flow[:, np.maximum(t + 2 - span, 0)]  # steps without flow read
+    usable = (t >= max(span - 1, frames) - 1)[None, :] & (t[None, :] <= n[:, None] - 2) & (in_window == 0)
+    ii, tt = np.nonzero(usable)  # print by print, step by step
     train = ii % 2 == 0
     if train.sum() < 2 or (~train).sum() < 2:
         raise ValueError(f"too few usable steps to fit and test ({int(train.sum())}, {int((~train).sum())}): "
