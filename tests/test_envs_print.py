@@ -183,9 +183,14 @@ def test_auto_reset_of_a_gathered_group_equals_the_whole_batch_reset():
         np.testing.assert_array_equal(np.asarray(a.done) > 0.5, expect)
         assert (np.asarray(a.pipeline_state.steps)[expect] == 0).all()  # restarted
         assert (np.asarray(a.pipeline_state.steps)[~expect] == 1).all()  # carried on
+        # two compiled programs: their floats may differ in the last bit (fusion order), no more
         for x, y in zip(jax.tree_util.tree_leaves((a.pipeline_state, a.obs)),
                         jax.tree_util.tree_leaves((b.pipeline_state, b.obs))):
-            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+            x, y = np.asarray(x), np.asarray(y)
+            if np.issubdtype(x.dtype, np.floating):
+                np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-6)
+            else:
+                np.testing.assert_array_equal(x, y)
     with pytest.raises(ValueError, match="max_resets must be an int >= 1"):
         wrap_for_training(env(), max_resets=0)
 

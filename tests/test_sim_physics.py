@@ -1,5 +1,7 @@
 """Physics invariants of the deposition simulator on CPU-sized scenes."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -43,8 +45,13 @@ def _clearances(sim, st):
     return jnp.min(jnp.where(st.active, sdf, big)), jnp.min(jnp.where(st.active, gap, big)), jnp.sum(st.active)
 
 
+@functools.lru_cache(maxsize=None)
+def _jit_clearances(sim):
+    return jax.jit(functools.partial(_clearances, sim))
+
+
 def _check_constraints(sim, st, tol=2e-4):
-    sdf, gap, n = jax.jit(lambda s: _clearances(sim, s))(st)
+    sdf, gap, n = _jit_clearances(sim)(st)
     if int(n) == 0:
         return 0
     assert float(sdf) >= sim.config.particle_radius_mm - tol, f"particle inside the nozzle: sdf {float(sdf):.4f} mm"

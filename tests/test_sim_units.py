@@ -27,14 +27,19 @@ def test_particle_step_equals_mjx_step():
     k1, k2 = jax.random.split(jax.random.PRNGKey(0))
     d = d.replace(qpos=jax.random.uniform(k1, (m.nq,)), qvel=jax.random.normal(k2, (m.nv,)),
                   mocap_pos=jnp.array([[1.0, 2.0, 0.3]]))
-    for model in (mx, mx.tree_replace({"opt.timestep": jnp.float32(0.037)})):
-        a = jax.jit(mjx.step)(model, d)
-        b = jax.jit(particle_step)(model, d)
+    # the timestep as an array, as the simulator passes each substep's: one program for both
+    full, particle = jax.jit(mjx.step), jax.jit(particle_step)
+    with_dt = {dt: mx.tree_replace({"opt.timestep": jnp.float32(dt)}) for dt in (m.opt.timestep, 0.037)}
+    qpos = []
+    for model in with_dt.values():
+        a, b = full(model, d), particle(model, d)
         np.testing.assert_allclose(np.asarray(b.qpos), np.asarray(a.qpos), rtol=1e-6, atol=1e-7)
         np.testing.assert_allclose(np.asarray(b.qvel), np.asarray(a.qvel), rtol=1e-6, atol=1e-7)
+        qpos.append(np.asarray(a.qpos))
+    assert not np.allclose(qpos[0], qpos[1])  # the timestep reached the step
     # gravity and drag: particles fall at the configured terminal speed
     cfg = SimConfig(pool_size=32, bed_size_mm=4.0, bed_cells=64)
-    out = particle_step(mx, d.replace(qvel=jnp.zeros(m.nv)))
+    out = particle(with_dt[m.opt.timestep], d.replace(qvel=jnp.zeros(m.nv)))
     assert float(out.qvel[2]) == pytest.approx(-cfg.terminal_speed_mm_s, rel=0.02)
 
 
