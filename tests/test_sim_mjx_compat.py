@@ -50,3 +50,22 @@ def test_apply_is_installed_once_and_idempotent():
     assert mjx_compat.apply() is True
     assert scan._diwbench_original is original  # not wrapped twice
     assert original[0] is not mjx_compat.q_bodyid
+
+
+def test_the_traced_step_is_the_same_program_with_and_without_the_helpers(monkeypatch):
+    import jax
+    import jax.numpy as jnp
+
+    from diwbench.sim.simulator import Simulator
+
+    sim = Simulator(SimConfig(pool_size=16, bed_size_mm=4.0, bed_cells=64))
+    z = sim.config.print_height_mm
+    st = jax.jit(sim.init)(jax.random.PRNGKey(0), jnp.array([2.0, 2.0, z]))
+
+    def program():
+        return jax.jit(lambda s: sim.substep(s, jnp.array([2.1, 2.0, z]), 0.3, 0.02)).lower(st).as_text(debug_info=False)
+
+    patched = program()
+    monkeypatch.setattr(scan, "_q_bodyid", scan._diwbench_original[0])
+    monkeypatch.setattr(scan, "_q_jointid", scan._diwbench_original[1])
+    assert program() == patched
