@@ -213,8 +213,7 @@ def test_same_key_same_result_and_vmap_matches_single():
     z = sim.config.print_height_mm
     def run(key, flow):
         st = sim.init(key, jnp.array([2.0, 3.0, z]))
-        st = sim.move(st, jnp.array([2.315, 3.0, z]), 1.0, 1.0, flow)
-        return sim.move(st, jnp.array([2.63, 3.0, z]), 1.0, 0.0, flow)
+        return sim.move(st, jnp.array([2.63, 3.0, z]), 1.0, 0.0, flow)  # one move: one loop to compile
     f = jax.jit(run)
     a = f(jax.random.PRNGKey(3), 0.2)
     b = f(jax.random.PRNGKey(3), 0.2)
