@@ -1,4 +1,4 @@
-"""Suite-wide setup: JAX's persistent compilation cache.
+"""Suite-wide setup: JAX's persistent compilation cache, and XLA's CPU compiler set for speed.
 
 Many test files compile the same programs (the tiny tasks' env step, the planner's print), each
 in its own xdist worker. With the cache on disk, a program compiled once (taking >= 1 s) is
@@ -6,11 +6,32 @@ loaded by every later test and worker instead of compiled again: about 90 s less
 suite, cold. It lives in pytest's cache folder (.pytest_cache/d/, git-ignored); the key holds
 the jax version, backend and program, so a stale entry is never used. JAX_COMPILATION_CACHE_DIR
 set in the environment takes precedence; `pytest -p no:cacheprovider` leaves the cache off.
+
+Most of the suite's time is XLA compiling for the CPU (an env step of the tiny task: 17.7 s on
+the 2-core machine, running 66 ms). With its loop-fusion emitters off and LLVM at -O1
+(`TEST_XLA_FLAGS`) the same program compiled in 10.5 s and ran in 76 ms: the suite compiles
+far more than it runs. The flags change only how XLA generates CPU code, not what it computes
+(to float rounding, within every test's tolerance); they are added to XLA_FLAGS unless
+DIWBENCH_TEST_XLA_FLAGS=0 (then the suite compiles as users' programs do).
 """
 
 from __future__ import annotations
 
 import os
+
+TEST_XLA_FLAGS = ("--xla_cpu_use_fusion_emitters=false", "--xla_backend_optimization_level=1")
+
+
+def _add_test_xla_flags() -> None:
+    if os.environ.get("DIWBENCH_TEST_XLA_FLAGS", "1") == "0":
+        return
+    flags = os.environ.get("XLA_FLAGS", "").split()
+    names = {f.split("=")[0] for f in flags}
+    flags += [f for f in TEST_XLA_FLAGS if f.split("=")[0] not in names]  # the caller's own values win
+    os.environ["XLA_FLAGS"] = " ".join(flags)
+
+
+_add_test_xla_flags()  # at import: before any test initialises a JAX backend (XLA reads it then)
 
 
 def pytest_configure(config):

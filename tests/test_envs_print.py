@@ -252,7 +252,7 @@ def test_observe_action_adds_the_last_k_executed_actions_newest_first():
     assert one.describe()["observe_action"] is True
     e = diwbench.make(TASK, observe_action=True, action_history=3)
     assert e.observation_size[STATE_KEY] == (6,) and e.describe()["action_history"] == 3
-    st = e.reset_to(jax.random.PRNGKey(0), 0)
+    st = jax.jit(e.reset_to)(jax.random.PRNGKey(0), 0)
     start = np.asarray(path_planner.action_for(1.0))  # before the first step: the planned speed, offset 0
     np.testing.assert_allclose(np.asarray(st.obs[STATE_KEY]), np.tile(start, 3), atol=1e-6)
     step = jax.jit(e.step)
