@@ -43,6 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from baselines.flow_study import noisy_split, study_header
 from diwbench.envs.print_env import MAX_SPEED_MM_S, MIN_SPEED_MM_S, STEP_MM, speed_action
 
 
@@ -105,23 +106,6 @@ class FlowOracleEnv:
         return new
 
 
-def _setup(task: str, split: str, max_slices: int | None, env_overrides: dict[str, Any] | None):
-    """(env, slice indices, the calibrated planner's policy_fn) of a noisy task's split; ValueError
-    naming the argument otherwise."""
-    from baselines import path_planner
-    from baselines.brax_ppo import SPLITS, make_env
-
-    if split not in SPLITS:
-        raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
-    if max_slices is not None and max_slices < 1:
-        raise ValueError(f"max_slices must be >= 1, got {max_slices}")
-    env = make_env(task, split=SPLITS[split], **(env_overrides or {}))
-    if env.noise_amplitude == 0:
-        raise ValueError(f"task {task!r} has no flow noise (noise = 0): the oracle is the constant speed")
-    n = int(env.n_slices) if max_slices is None else min(int(env.n_slices), max_slices)
-    return env, np.arange(n), path_planner.make_policy(env)
-
-
 def _print(env, policy_fn, idx, seed: int, console, progress: bool, label: str) -> dict[str, np.ndarray]:
     """Every slice of `idx` printed by `env` (the env itself or a FlowOracleEnv) with policy_fn,
     the episode key of slice i fold_in(PRNGKey(seed), i); per-slice metrics (n,)."""
@@ -132,15 +116,6 @@ def _print(env, policy_fn, idx, seed: int, console, progress: bool, label: str) 
         res = print_slices(env, policy_fn, idx, jax.random.PRNGKey(seed), on_chunk=on_chunk)
     return {k: np.asarray(res[k]) for k in ("average_offset_mm", "under_mm", "over_mm", "steps", "done",
                                             "speed_mm_s", "flow_factor")}
-
-
-def _head(task: str, env, split: str, seed: int, n: int, env_overrides) -> dict[str, Any]:
-    """The keys that open both results: what was printed, with which planner, where."""
-    from baselines import calibration
-
-    return {"task": task, "split": split, "seed": seed, "n_slices": n,
-            "env_overrides": dict(env_overrides or {}), "planner_speed_mm_s": calibration.speed_for(env),
-            "device": jax.devices()[0].platform}
 
 
 def compare_with_planner(task: str, speed_mm_s: float, split: str = "held_out", max_slices: int | None = None,
@@ -155,7 +130,7 @@ def compare_with_planner(task: str, speed_mm_s: float, split: str = "held_out", 
     from diwbench.evaluate import flow_tracking_summary
 
     delay_steps = checked_delay(delay_steps)
-    env, idx, planner = _setup(task, split, max_slices, env_overrides)
+    env, idx, planner = noisy_split(task, split, max_slices, env_overrides)
     oracle = FlowOracleEnv(env, speed_mm_s, delay_steps)
     console = console or Console(stderr=True)
     out: dict[str, Any] = {}
@@ -164,7 +139,7 @@ def compare_with_planner(task: str, speed_mm_s: float, split: str = "held_out", 
                            f"[bold]flow oracle[/bold] {task} {SPLITS[split]}: {name}, {len(idx)} slices")
     stats, improvement, table = paired_slices(out["planner"], out["oracle"], names=("planner", "oracle"))
     result: dict[str, Any] = {
-        **_head(task, env, SPLITS[split], seed, len(idx), env_overrides),
+        **study_header(task, env, SPLITS[split], seed, len(idx), env_overrides),
         "oracle_speed_mm_s": speed_mm_s, "oracle_delay_steps": delay_steps, "average_offset": stats,
         "flow_tracking": {name: flow_tracking_summary(out[name]) for name in ("planner", "oracle")}, "slices": table,
     }
@@ -197,7 +172,7 @@ def sweep_speeds(task: str, speeds_mm_s: list[float], split: str = "held_out", m
     if not speeds or len(set(speeds)) != len(speeds):
         raise ValueError(f"speeds must be one or more different speeds (mm/s), got {speeds_mm_s}")
     delay_steps = checked_delay(delay_steps)
-    env, idx, planner = _setup(task, split, max_slices, env_overrides)
+    env, idx, planner = noisy_split(task, split, max_slices, env_overrides)
     console = console or Console(stderr=True)
     label = f"[bold]flow oracle[/bold] {task} {SPLITS[split]}"
     base = _print(env, planner, idx, seed, console, progress, f"{label}: planner, {len(idx)} slices")
@@ -211,7 +186,7 @@ def sweep_speeds(task: str, speeds_mm_s: list[float], split: str = "held_out", m
     best = np.argmax(improvement, axis=0)
     best_gain = improvement[best, np.arange(len(idx))]
     result: dict[str, Any] = {
-        **_head(task, env, SPLITS[split], seed, len(idx), env_overrides),
+        **study_header(task, env, SPLITS[split], seed, len(idx), env_overrides),
         "speeds_mm_s": speeds, "oracle_delay_steps": delay_steps, "per_speed": per_speed,
         "best_per_slice": {"n_improved": int(np.sum(best_gain > 0)), "n": len(idx),
                            "mean_improvement_mm": float(best_gain.mean()),

@@ -227,10 +227,10 @@ def run_probe(task: str = "Outline-Noisy-v0", split: str = "train", max_slices: 
     from rich.console import Console
 
     from baselines.brax_ppo import SPLITS
-    from baselines.flow_oracle import _head, _setup
+    from baselines.flow_study import noisy_split, study_header
     from diwbench.evaluate import print_slices, progress_bar
 
-    env, idx, planner = _setup(task, split, max_slices, env_overrides)
+    env, idx, planner = noisy_split(task, split, max_slices, env_overrides)
     if env.task != "outline":
         raise ValueError(f"task {task!r} is an {env.task} task: the probe reads one bead, outline tasks only")
     per_step = column_profile(env, band_mm, measure)  # (checks measure against the view before printing)
@@ -241,7 +241,7 @@ def run_probe(task: str = "Outline-Noisy-v0", split: str = "train", max_slices: 
                            per_step=per_step)
     out = probe(res["per_step"], res["flow_factor"], res["steps"], max_lag, history,
                 turn_rad=heading_change(res["nozzle_xyz"]), frames=frames)
-    result = {**_head(task, env, SPLITS[split], seed, len(idx), env_overrides), "band_mm": band_mm, "measure": measure,
+    result = {**study_header(task, env, SPLITS[split], seed, len(idx), env_overrides), "band_mm": band_mm, "measure": measure,
               "deposit_view": env.deposit_view, **out}
     if png:
         plot_probe(result, png)
