@@ -53,6 +53,7 @@ DEFAULT_MAX_LAG = 8
 DEFAULT_HISTORY = 8
 DEFAULT_BAND_MM = 0.5
 MEASURES = ("width", "area")
+ALONG = ("columns", "path")  # where the bead is read: view columns behind the nozzle, or across the path
 VIEW_STEPS = 6  # control steps of bead the view shows behind the nozzle (1.75 mm / 0.315 mm, rounded up)
 STRAIGHT_RAD = 0.05  # a view is "straight" where the travel turned less than this over VIEW_STEPS (rad)
 RIDGE = 1e-3  # ridge strength relative to the mean feature variance (features are standardised)
@@ -91,6 +92,67 @@ def column_profile(env, band_mm: float = DEFAULT_BAND_MM, measure: str = "width"
             deposit = (deposit > level).astype(jnp.float32)
         covered = jnp.einsum("nrc,r->nc", deposit, rows_j)[:, cols_j]
         return covered * scale
+
+    return profile
+
+
+PATH_STEP_MM = 0.125  # spacing of the path read-out's points along the path behind the nozzle (mm)
+
+
+def path_distances_mm() -> np.ndarray:
+    """(D,) arc distances (mm) behind the nozzle at which `path_profile` reads the bead: every
+    PATH_STEP_MM from the masked centre's edge to the view's edge (1.75 mm)."""
+    from diwbench.envs.observation import MASK_FRACTION, VIEW_MM, VIEW_PIXELS, mask_bounds
+
+    lo, hi = mask_bounds(VIEW_PIXELS, MASK_FRACTION)
+    mask_half_mm = (hi - lo) / 2 * VIEW_MM / VIEW_PIXELS
+    return np.arange(mask_half_mm + PATH_STEP_MM / 2, VIEW_MM / 2, PATH_STEP_MM, dtype=np.float32)
+
+
+def path_profile(env, band_mm: float = DEFAULT_BAND_MM, measure: str = "width"):
+    """per_step function for `print_slices`: (N, D) the bead read across the path itself at the
+    `path_distances_mm` behind the nozzle, from the batched state's observations.
+
+    At each distance d the view is sampled (bilinearly, 0 outside it) along the path's normal
+    at arc s - d, within `band_mm` of the path, at the view's pixel spacing; the samples' sum x
+    spacing is the bead's width there (mm, "width") or cross-section (mm^2, "area", height
+    views). Unlike `column_profile`'s band fixed behind the nozzle, the read-out follows the
+    path around turns. It takes the path's geometry from the env's routes: the view's path
+    channel shows the same path, so this reads only what the view holds, placed where a
+    policy's convolutions would have to find it."""
+    from baselines.width_feedback import _coverage_level
+    from diwbench.envs import route as route_lib
+    from diwbench.envs.observation import PIXELS_KEY, VIEW_MM, VIEW_PIXELS
+
+    if measure not in MEASURES:
+        raise ValueError(f"measure must be one of {list(MEASURES)}, got {measure!r}")
+    level = _coverage_level(env)
+    if measure == "area" and level is None:
+        raise ValueError("measure 'area' needs a height view (--env deposit_view=height): a coverage view is 0/1")
+    pixel_mm = VIEW_MM / VIEW_PIXELS
+    scale = pixel_mm * (env.height_scale_mm if measure == "area" else 1.0)
+    half = int(round(band_mm / pixel_mm))
+    across = jnp.asarray(np.arange(-half, half + 1, dtype=np.float32) * pixel_mm)  # (W,)
+    behind = jnp.asarray(path_distances_mm())  # (D,)
+
+    def one(image, route, s, nozzle_xy):
+        heading = route_lib.heading_at(route, s)
+        cos_h, sin_h = jnp.cos(heading), jnp.sin(heading)
+        points, dirs = jax.vmap(lambda d: route_lib.point_at(route, s - d))(behind)  # (D, 2) each
+        normals = jnp.stack([-dirs[:, 1], dirs[:, 0]], axis=-1)
+        rel = points[:, None, :] + across[None, :, None] * normals[:, None, :] - nozzle_xy  # (D, W, 2)
+        u = rel[..., 0] * cos_h + rel[..., 1] * sin_h  # along travel (view columns)
+        v = -rel[..., 0] * sin_h + rel[..., 1] * cos_h  # left of travel (view rows)
+        coords = [v / pixel_mm + VIEW_PIXELS / 2 - 0.5, u / pixel_mm + VIEW_PIXELS / 2 - 0.5]
+        values = jax.scipy.ndimage.map_coordinates(image, coords, order=1, mode="constant", cval=0.0)
+        if level is not None and measure == "width":
+            values = (values > level).astype(jnp.float32)
+        return jnp.sum(values, axis=-1) * scale
+
+    def profile(state) -> jax.Array:
+        ps = state.pipeline_state
+        routes = route_lib.take(env.routes, ps.slice_index)  # (N, ...) each
+        return jax.vmap(one)(state.obs[PIXELS_KEY][..., 0], routes, ps.s, ps.sim.nozzle_pos[:, :2])
 
     return profile
 
@@ -221,7 +283,7 @@ def _equivalent_delay(r2: float, reader: list[float]) -> float:
 def run_probe(task: str = "Outline-Noisy-v0", split: str = "train", max_slices: int | None = 16, seed: int = 0,
               max_lag: int = DEFAULT_MAX_LAG, history: int = DEFAULT_HISTORY, band_mm: float = DEFAULT_BAND_MM,
               measure: str = "width", png: str | None = None, console=None, progress: bool = True,
-              env_overrides: dict[str, Any] | None = None, frames: int = 1) -> dict[str, Any]:
+              env_overrides: dict[str, Any] | None = None, frames: int = 1, along: str = "columns") -> dict[str, Any]:
     """Print `split` of `task` with the path planner under flow noise draw `seed` and probe the
     views (module doc). JSON-ready result."""
     from rich.console import Console
@@ -233,7 +295,10 @@ def run_probe(task: str = "Outline-Noisy-v0", split: str = "train", max_slices: 
     env, idx, planner = noisy_split(task, split, max_slices, env_overrides)
     if env.task != "outline":
         raise ValueError(f"task {task!r} is an {env.task} task: the probe reads one bead, outline tasks only")
-    per_step = column_profile(env, band_mm, measure)  # (checks measure against the view before printing)
+    if along not in ALONG:
+        raise ValueError(f"along must be one of {list(ALONG)}, got {along!r}")
+    profile = column_profile if along == "columns" else path_profile
+    per_step = profile(env, band_mm, measure)  # (checks measure against the view before printing)
     console = console or Console(stderr=True)
     console.print(f"[bold]flow probe[/bold] {task} {SPLITS[split]}: planner, {len(idx)} slices")
     with progress_bar(console, int(env.episode_limit), len(idx), enabled=progress) as on_chunk:
@@ -241,7 +306,7 @@ def run_probe(task: str = "Outline-Noisy-v0", split: str = "train", max_slices: 
                            per_step=per_step)
     out = probe(res["per_step"], res["flow_factor"], res["steps"], max_lag, history,
                 turn_rad=heading_change(res["nozzle_xyz"]), frames=frames)
-    result = {**study_header(task, env, SPLITS[split], seed, len(idx), env_overrides), "band_mm": band_mm, "measure": measure,
+    result = {**study_header(task, env, SPLITS[split], seed, len(idx), env_overrides), "band_mm": band_mm, "measure": measure, "along": along,
               "deposit_view": env.deposit_view, **out}
     if png:
         plot_probe(result, png)
@@ -270,7 +335,8 @@ def plot_probe(result: dict[str, Any], path: str) -> None:
     ax.axhline(result["view_r2"][0], color="grey", lw=0.8, ls=":")
     ax.set_xlabel("lag k / reader delay K (control steps of 0.315 mm)")
     ax.set_ylabel("R$^2$ on held-back prints")
-    ax.set_title(f"{result['task']} {result['split']}, {result['deposit_view']} view, {result['measure']}: "
+    ax.set_title(f"{result['task']} {result['split']}, {result['deposit_view']} view, {result['measure']} "
+                 f"along {result.get('along', 'columns')}: "
                  f"worth a reader {_delay_text(result)} late", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
@@ -293,6 +359,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--band-mm", type=float, default=DEFAULT_BAND_MM, help="half-width of the band around the path")
     p.add_argument("--measure", default="width", choices=MEASURES,
                    help="per column: bead width (mm) or, with a height view, cross-section (mm^2)")
+    p.add_argument("--along", default="columns", choices=ALONG,
+                   help="read the bead per view column behind the nozzle, or across the path itself "
+                        "(following it around turns)")
     p.add_argument("--env", action="append", default=[], type=_env_override, metavar="KEY=VALUE")
     p.add_argument("--json", metavar="OUT")
     p.add_argument("--png", metavar="OUT")
@@ -308,7 +377,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = run_probe(args.task, args.split, args.slices, args.seed, args.max_lag, args.history, args.band_mm,
                            args.measure, args.png, console, not args.no_progress, dict(args.env),
-                           args.frames)
+                           args.frames, args.along)
     except (ValueError, KeyError) as e:
         console.print(f"[red]error:[/red] {e.args[0] if e.args else e}")
         return 2

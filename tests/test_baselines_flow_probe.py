@@ -139,12 +139,56 @@ def test_column_profile_measures_a_bead_behind_the_nozzle():
 def test_cli_probes_a_tiny_task_and_names_bad_tasks(tmp_path, capsys):
     out, png = tmp_path / "probe.json", tmp_path / "probe.png"
     rc = flow_probe.main(["--task", "Outline-Tiny-Noisy-v0", "--split", "all", "--slices", "2", "--max-lag", "3",
-                          "--history", "2", "--no-progress", "--json", str(out), "--png", str(png)])
+                          "--history", "2", "--along", "path", "--no-progress", "--json", str(out), "--png", str(png)])
     assert rc == 0
     r = json.loads(out.read_text())
     assert len(r["view_r2"]) == 4 and len(r["reader_r2"]) == 3 and r["n_slices"] == 2
     assert all(np.isfinite(r["view_r2"])) and all(v <= 1.0 for v in r["view_r2"] + r["reader_r2"])
     assert 0.0 <= r["equivalent_delay_steps"] <= 3.0 and png.stat().st_size > 3_000
     assert {"straight", "turning"} <= set(r) and "worth a reader" in capsys.readouterr().err
+    assert r["along"] == "path"  # (the column read-out's own test is above; the CLI runs one print)
     assert flow_probe.main(["--task", "Infill-Tiny-v0", "--env", "noise=1", "--slices", "2", "--no-progress"]) == 2
     assert "outline tasks only" in capsys.readouterr().err
+
+
+def _l_route():
+    """One route (B = 1): (0, 0) -> (2, 0) -> (2, 2), mm."""
+    from diwbench.envs.route import Routes
+
+    start = jnp.array([[[0.0, 0.0], [2.0, 0.0]]])
+    end = jnp.array([[[2.0, 0.0], [2.0, 2.0]]])
+    z, one = jnp.zeros((1,)), jnp.ones((1, 2), bool)
+    return Routes(start=start, end=end, is_print=one, s0=jnp.array([[0.0, 2.0]]), s1=jnp.array([[2.0, 4.0]]),
+                  run_end=jnp.full((1, 2), 4.0), next_start=jnp.full((1, 2), 4.0), first_s=z,
+                  total=z + 4.0, outline_length=z + 4.0, printed_length=z + 4.0,
+                  target=jnp.zeros((1, 4, 4), jnp.uint8), path=jnp.zeros((1, 4, 4), jnp.uint8))
+
+
+def test_path_profile_follows_the_bead_around_a_corner_that_the_columns_lose():
+    """The nozzle 1 mm past the corner of an L, heading +y, a 0.5 mm bead laid along the
+    whole L: read across the path, the distances behind show the bead's 0.5 mm on both legs
+    (more near the corner, where the across-line meets the other leg too); the columns behind the nozzle hold the first leg only where it crosses them."""
+    u, v = view_offsets_mm(VIEW_MM, VIEW_PIXELS)
+    x, y = 2.0 - v, 1.0 + u  # view -> bed for heading +y
+    dist = np.minimum(np.hypot(np.maximum(x - 2.0, 0.0), y) * (x > 2.0) + np.abs(y) * (x <= 2.0),
+                      np.hypot(x - 2.0, np.maximum(-y, 0.0)) * (y < 0) + np.abs(x - 2.0) * (y >= 0))
+    view = np.zeros((1, VIEW_PIXELS, VIEW_PIXELS, 3), np.float32)
+    view[0, ..., 0] = dist <= 0.25
+    env = types.SimpleNamespace(task="outline", deposit_view="coverage", routes=_l_route())
+    ps = types.SimpleNamespace(slice_index=jnp.array([0]), s=jnp.array([3.0]),
+                               sim=types.SimpleNamespace(nozzle_pos=jnp.array([[2.0, 1.0, 0.2]])))
+    state = types.SimpleNamespace(obs={PIXELS_KEY: jnp.asarray(view)}, pipeline_state=ps)
+    w = np.asarray(flow_probe.path_profile(env)(state))
+    d = flow_probe.path_distances_mm()
+    assert w.shape == (1, len(d)) and d[0] > 0.25 and d[-1] < VIEW_MM / 2
+    assert (d < 1.0).any() and (d > 1.0).any()  # both legs are read
+    clear = np.abs(d - 1.0) >= 0.3  # across-lines (+-0.5 mm) that miss the other leg's bead
+    assert clear[d < 1.0].any() and clear[d > 1.0].any()
+    np.testing.assert_allclose(w[0, clear], 0.5, atol=2 * VIEW_MM / VIEW_PIXELS)
+    assert np.all(w[0] >= 0.5 - 2 * VIEW_MM / VIEW_PIXELS)  # near the corner: the bead and part of the other leg
+    cols = np.asarray(flow_probe.column_profile(env)(state))[0]
+    _, col_idx = flow_probe.rear_columns_mask()
+    behind_corner = u[0, col_idx] < -1.3  # columns the first leg (u in [-1.25, -0.75]) never reaches
+    assert behind_corner.any() and np.all(cols[behind_corner] == 0.0)
+    with pytest.raises(ValueError, match="needs a height view"):
+        flow_probe.path_profile(env, measure="area")
