@@ -28,7 +28,9 @@ The view's R^2 for k = 0 placed on the readers' curve is the view's worth in ste
 
 The view's regression is repeated apart on the straight stretches of the path and where it
 turns (`heading_change`), since a fixed band behind the nozzle holds the bead only where the
-path runs straight. The regressions are linear, so a nonlinear reader (a policy) may do
+path runs straight. `along="path"` (`--along path`) reads the bead across the path itself
+instead, at every 0.125 mm behind the nozzle (`path_profile`), so that it follows the bead
+around turns. The regressions are linear, so a nonlinear reader (a policy) may do
 better than the view's figure; it is a measure of what is plainly there, not a ceiling.
 
     python -m baselines.flow_probe --task Outline-Noisy-v0 --split train --slices 16 --json OUT --png OUT
