@@ -98,58 +98,34 @@ def column_profile(env, band_mm: float = DEFAULT_BAND_MM, measure: str = "width"
     return profile
 
 
-PATH_STEP_MM = 0.125  # spacing of the path read-out's points along the path behind the nozzle (mm)
-
-
 def path_distances_mm() -> np.ndarray:
-    """(D,) arc distances (mm) behind the nozzle at which `path_profile` reads the bead: every
-    PATH_STEP_MM from the masked centre's edge to the view's edge (1.75 mm)."""
-    from diwbench.envs.observation import MASK_FRACTION, VIEW_MM, VIEW_PIXELS, mask_bounds
+    """(D,) arc distances (mm) behind the nozzle at which `path_profile` reads the bead."""
+    from diwbench.envs.bead_profile import profile_distances_mm
 
-    lo, hi = mask_bounds(VIEW_PIXELS, MASK_FRACTION)
-    mask_half_mm = (hi - lo) / 2 * VIEW_MM / VIEW_PIXELS
-    return np.arange(mask_half_mm + PATH_STEP_MM / 2, VIEW_MM / 2, PATH_STEP_MM, dtype=np.float32)
+    return profile_distances_mm()
 
 
 def path_profile(env, band_mm: float = DEFAULT_BAND_MM, measure: str = "width"):
     """per_step function for `print_slices`: (N, D) the bead read across the path itself at the
-    `path_distances_mm` behind the nozzle, from the batched state's observations.
-
-    At each distance d the view is sampled (bilinearly, 0 outside it) along the path's normal
-    at arc s - d, within `band_mm` of the path, at the view's pixel spacing; the samples' sum x
-    spacing is the bead's width there (mm, "width") or cross-section (mm^2, "area", height
-    views). Unlike `column_profile`'s band fixed behind the nozzle, the read-out follows the
-    path around turns. It takes the path's geometry from the env's routes: the view's path
-    channel shows the same path, so this reads only what the view holds, placed where a
-    policy's convolutions would have to find it."""
+    `path_distances_mm` behind the nozzle (`diwbench.envs.bead_profile`), from the batched
+    state's observations: its width (mm, "width") or cross-section (mm^2, "area", height
+    views). Unlike `column_profile`'s band fixed behind the nozzle, it follows the path around
+    turns, taking the path from the env's routes (the plan, which the view's path channel shows)."""
     from baselines.width_feedback import _coverage_level
     from diwbench.envs import route as route_lib
-    from diwbench.envs.observation import PIXELS_KEY, VIEW_MM, VIEW_PIXELS
+    from diwbench.envs.bead_profile import bead_profile
+    from diwbench.envs.observation import PIXELS_KEY
 
     if measure not in MEASURES:
         raise ValueError(f"measure must be one of {list(MEASURES)}, got {measure!r}")
     level = _coverage_level(env)
     if measure == "area" and level is None:
         raise ValueError("measure 'area' needs a height view (--env deposit_view=height): a coverage view is 0/1")
-    pixel_mm = VIEW_MM / VIEW_PIXELS
-    scale = pixel_mm * (env.height_scale_mm if measure == "area" else 1.0)
-    half = int(round(band_mm / pixel_mm))
-    across = jnp.asarray(np.arange(-half, half + 1, dtype=np.float32) * pixel_mm)  # (W,)
-    behind = jnp.asarray(path_distances_mm())  # (D,)
+    threshold = level if measure == "width" else None
+    scale = env.height_scale_mm if measure == "area" else 1.0
 
-    def one(image, route, s, nozzle_xy):
-        heading = route_lib.heading_at(route, s)
-        cos_h, sin_h = jnp.cos(heading), jnp.sin(heading)
-        points, dirs = jax.vmap(lambda d: route_lib.point_at(route, s - d))(behind)  # (D, 2) each
-        normals = jnp.stack([-dirs[:, 1], dirs[:, 0]], axis=-1)
-        rel = points[:, None, :] + across[None, :, None] * normals[:, None, :] - nozzle_xy  # (D, W, 2)
-        u = rel[..., 0] * cos_h + rel[..., 1] * sin_h  # along travel (view columns)
-        v = -rel[..., 0] * sin_h + rel[..., 1] * cos_h  # left of travel (view rows)
-        coords = [v / pixel_mm + VIEW_PIXELS / 2 - 0.5, u / pixel_mm + VIEW_PIXELS / 2 - 0.5]
-        values = jax.scipy.ndimage.map_coordinates(image, coords, order=1, mode="constant", cval=0.0)
-        if level is not None and measure == "width":
-            values = (values > level).astype(jnp.float32)
-        return jnp.sum(values, axis=-1) * scale
+    def one(channel, route, s, nozzle_xy):
+        return bead_profile(channel, route, s, nozzle_xy, band_mm=band_mm, threshold=threshold, scale=scale)
 
     def profile(state) -> jax.Array:
         ps = state.pipeline_state

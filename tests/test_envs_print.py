@@ -14,6 +14,7 @@ import diwbench
 from baselines import path_planner
 from diwbench.envs import route as route_lib
 from diwbench.envs.observation import PIXELS_KEY, mask_bounds
+from diwbench.envs.print_env import BEAD_POINTS
 from diwbench.envs.wrappers import wrap_for_training
 from diwbench.evaluate import print_slices
 
@@ -250,24 +251,33 @@ def test_observe_action_adds_the_last_k_executed_actions_newest_first():
     assert one.observation_size == {PIXELS_KEY: (84, 84, 3), STATE_KEY: (2,)} and one.action_history == 1
     assert STATE_KEY not in env().observation_size  # off by default
     assert one.describe()["observe_action"] is True
-    e = diwbench.make(TASK, observe_action=True, action_history=3)
-    assert e.observation_size[STATE_KEY] == (6,) and e.describe()["action_history"] == 3
+    assert diwbench.make(TASK, observe_bead=True).observation_size[STATE_KEY] == (BEAD_POINTS,)
+    # the actions, then the bead across the path (observe_bead): one env, one compilation
+    e = diwbench.make(TASK, observe_action=True, action_history=3, observe_bead=True)
+    assert e.observation_size[STATE_KEY] == (6 + BEAD_POINTS,) and e.describe()["action_history"] == 3
+    assert e.describe()["observe_bead"] is True and BEAD_POINTS == 12
     st = jax.jit(e.reset_to)(jax.random.PRNGKey(0), 0)
     start = np.asarray(path_planner.action_for(1.0))  # before the first step: the planned speed, offset 0
-    np.testing.assert_allclose(np.asarray(st.obs[STATE_KEY]), np.tile(start, 3), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(st.obs[STATE_KEY][:6]), np.tile(start, 3), atol=1e-6)
+    assert np.all(np.asarray(st.obs[STATE_KEY][6:]) == 0.0)  # no bead yet
     step = jax.jit(e.step)
-    for a in ([0.3, 0.5], [-0.2, 1.7], [0.9, -0.1]):
+    for a in ([0.3, 0.5], [-0.2, 1.7], [0.9, -0.1], [0.0, 0.0]):
         st = step(st, jnp.array(a))
     assert st.obs[STATE_KEY].dtype == jnp.float32
     # newest first, each as executed (clipped: offset channel 1); the oldest has left the window
-    np.testing.assert_allclose(np.asarray(st.obs[STATE_KEY]), [0.9, -0.1, -0.2, 1.0, 0.3, 0.5], atol=1e-6)
-    np.testing.assert_allclose(np.asarray(st.pipeline_state.last_action), [0.9, -0.1], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(st.obs[STATE_KEY][:6]), [0.0, 0.0, 0.9, -0.1, -0.2, 1.0], atol=1e-6)
+    # the last step (1.1 mm/s, on the path) laid about the planned bead just behind the nozzle
+    bead = np.asarray(st.obs[STATE_KEY][6:])
+    assert np.isfinite(bead).all() and 0.5 < bead[0] < 1.6, bead
+    np.testing.assert_allclose(np.asarray(st.pipeline_state.last_action), [0.0, 0.0], atol=1e-6)
     with pytest.raises(ValueError, match="observe_action must be true or false"):
         diwbench.make(TASK, observe_action="yes")
     with pytest.raises(ValueError, match="needs observe_action=true"):
         diwbench.make(TASK, action_history=3)
     with pytest.raises(ValueError, match="action_history"):
         diwbench.make(TASK, observe_action=True, action_history=0)
+    with pytest.raises(ValueError, match="observe_bead must be true or false"):
+        diwbench.make(TASK, observe_bead=1)
 
 
 def test_every_task_is_registered_with_brax():

@@ -15,7 +15,9 @@ One control step (distance-based discretisation, Piovarci et al. 2022):
 Observation: {"pixels/view": (84, 84, 3)} in-situ view (diwbench.envs.observation); with
   `observe_action`, also {"state": (2 K,)}: the K = `action_history` actions the env executed
   last, newest first, (speed, offset) each (clipped to [-1, 1]; before the first step, the
-  planned speed's action and offset 0).
+  planned speed's action and offset 0); with `observe_bead`, "state" also holds (after the
+  actions, if any) the bead read across the planned path at 12 distances behind the nozzle,
+  relative to the planned bead (diwbench.envs.bead_profile).
 Reward: the change of the privileged whole-bed score (diwbench.envs.reward) of the deposit
   (heightfield + particles still moving) divided by one step's bead area (w * 0.315 mm^2), so
   one step of perfectly placed bead earns about 1.
@@ -40,6 +42,7 @@ from flax import struct
 
 from diwbench import noise as flow_noise
 from diwbench.data import SliceBatch, SliceConfig, load_slice_batch
+from diwbench.envs import bead_profile as bead_profile_lib
 from diwbench.envs import metrics as metrics_lib
 from diwbench.envs import reward as reward_lib
 from diwbench.envs import route as route_lib
@@ -58,6 +61,8 @@ MAX_SPEED_MM_S = 2.0
 MAX_OFFSET_MM = 0.315
 MAX_ACTION_HISTORY = 16
 """The most executed actions an observation's "state" can hold (`action_history`)."""
+BEAD_POINTS = len(bead_profile_lib.profile_distances_mm())
+"""Values `observe_bead` adds to "state": the bead across the path at 12 distances behind the nozzle."""
 DEPOSIT_VIEWS = ("auto", "coverage", "height")
 """Choices of the view's deposit channel (PrintEnv's `deposit_view`)."""
 
@@ -136,6 +141,11 @@ class PrintEnv(Env):
       action_history: how many of the last executed actions "state" holds (K, 1 to 16;
         (2 K,), newest first): the view shows about 1.75 mm of bead behind the nozzle,
         which the last 5 or 6 steps laid.
+      observe_bead: add to "state" (after the actions, if observed) the bead read across the
+        planned path at 12 distances behind the nozzle (`diwbench.envs.bead_profile`, from the
+        view): its width over the planned bead width (coverage view) or its cross-section over
+        the planned one (height view), about 1 where the bead is as planned. It follows the
+        bead around turns, where a band fixed behind the nozzle loses it.
       std_weight: infill only, weight (mm^2 per mm) of the height-std term of the score.
       episode_limit: step limit suggested to training wrappers (`episode_length`).
     """
@@ -162,6 +172,7 @@ class PrintEnv(Env):
         deposit_view: str = "auto",
         observe_action: bool = False,
         action_history: int = 1,
+        observe_bead: bool = False,
         std_weight: float = 100.0,
         episode_limit: int = 1000,
         task_id: str = "",
@@ -194,6 +205,9 @@ class PrintEnv(Env):
         if self.action_history > 1 and not observe_action:
             raise ValueError(f"action_history ({self.action_history}) sets how many actions the observation's "
                              "state holds: it needs observe_action=true")
+        if not isinstance(observe_bead, bool):
+            raise ValueError(f"observe_bead must be true or false, got {observe_bead!r}")
+        self.observe_bead = observe_bead
         self.std_weight = _number("std_weight", std_weight, 0.0, 1e6, "mm^2/mm")
         self.episode_limit = _integer("episode_limit", episode_limit, 1, 1_000_000)
         if slices is None:
@@ -229,8 +243,9 @@ class PrintEnv(Env):
     @property
     def observation_size(self):
         size = {PIXELS_KEY: (84, 84, 3)}
-        if self.observe_action:
-            size[STATE_KEY] = (2 * self.action_history,)
+        n = (2 * self.action_history if self.observe_action else 0) + (BEAD_POINTS if self.observe_bead else 0)
+        if n:
+            size[STATE_KEY] = (n,)
         return size
 
     @property
@@ -369,11 +384,24 @@ class PrintEnv(Env):
     def _observation(self, ps: PrintState, route, deposit, T):
         heading = route_lib.heading_at(route, ps.s)
         threshold = self.coverage_threshold_mm if self.deposit_view == "coverage" else None
-        return pixels_observation(
+        obs = pixels_observation(
             deposit, T, route.path.astype(jnp.float32), ps.sim.nozzle_pos[:2],
             heading, bed_size_mm=self.sim.config.bed_size_mm, height_threshold_mm=threshold,
             height_scale_mm=self.height_scale_mm, state=ps.recent_actions.reshape(-1) if self.observe_action else None,
         )
+        if self.observe_bead:
+            bead = self._bead_profile(obs[PIXELS_KEY][..., 0], route, ps.s, ps.sim.nozzle_pos[:2])
+            obs[STATE_KEY] = jnp.concatenate([obs[STATE_KEY], bead]) if STATE_KEY in obs else bead
+        return obs
+
+    def _bead_profile(self, channel, route, s, nozzle_xy) -> jax.Array:
+        """(BEAD_POINTS,) the observe_bead read-out, about 1 for the planned bead (see __init__)."""
+        if self.deposit_view == "coverage":
+            width = bead_profile_lib.bead_profile(channel, route, s, nozzle_xy)
+            return width / self.bead_width_mm
+        planned_mm2 = self.flow_mm3_s / self.planned_speed_mm_s  # planned cross-section
+        area = bead_profile_lib.bead_profile(channel, route, s, nozzle_xy, scale=self.height_scale_mm)
+        return area / planned_mm2
 
     def _metrics(self, ps: PrintState, route, deposit, C, T, factor) -> dict[str, jax.Array]:
         out = metrics_lib.average_offset(C, T, route.outline_length, self.pixel_area_mm2)
@@ -395,7 +423,7 @@ class PrintEnv(Env):
             "substeps": cfg.substeps, "travel_substeps": self.travel_substeps,
             "final_settle_s": self.final_settle_s, "episode_limit": self.episode_limit,
             "deposit_view": self.deposit_view, "observe_action": self.observe_action,
-            "action_history": self.action_history,
+            "action_history": self.action_history, "observe_bead": self.observe_bead,
         }
 
 
