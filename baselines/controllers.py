@@ -6,6 +6,8 @@ baselines.compare`): each POLICY string gives a batched policy_fn(obs, key) -> a
     width-feedback[:GAIN]         the width-feedback reference (baselines.width_feedback)
     width-integral[:GAIN]         its integral form, which reads the last action (needs the env's
                                   observe_action; `needed_overrides` says so to the tools)
+    width-integral-path[:GAIN]    the integral form reading the width across the path (the env's
+                                  observe_bead profile) instead of view columns
     DIR | BUNDLE                  a run directory of `python -m baselines.brax_ppo`, or its
                                   exported policy file (`brax_ppo export`, baselines.policy_bundle)
 """
@@ -15,8 +17,8 @@ from __future__ import annotations
 import os
 from typing import Any, Callable
 
-POLICY_HELP = ("baseline | constant:SPEED,OFFSET | width-feedback[:GAIN] | width-integral[:GAIN] | CHECKPOINT_DIR "
-               "| POLICY_BUNDLE")
+POLICY_HELP = ("baseline | constant:SPEED,OFFSET | width-feedback[:GAIN] | width-integral[:GAIN] "
+               "| width-integral-path[:GAIN] | CHECKPOINT_DIR | POLICY_BUNDLE")
 
 
 def is_checkpoint(text: str) -> bool:
@@ -29,9 +31,12 @@ def is_checkpoint(text: str) -> bool:
 def needed_overrides(policies: list[str]) -> dict[str, Any]:
     """The `diwbench.make` overrides that the POLICY strings need of their env (the integral
     width feedback reads the observed last action: observe_action=True)."""
+    out = {}
     if any(p == "width-integral" or p.startswith("width-integral:") for p in policies):
-        return {"observe_action": True}
-    return {}
+        out["observe_action"] = True
+    if any(p == "width-integral-path" or p.startswith("width-integral-path:") for p in policies):
+        out.update(observe_action=True, observe_bead=True)
+    return out
 
 
 def checkpoint_overrides(policies: list[str]) -> dict[str, Any]:
@@ -85,6 +90,11 @@ def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
 
         gain = _gain(text, width_feedback.DEFAULT_INTEGRAL_GAIN)
         return width_feedback.make_integral_policy(env, gain), {"policy": "width-integral", "gain": gain}
+    if text == "width-integral-path" or text.startswith("width-integral-path:"):
+        from baselines import width_feedback
+
+        gain = _gain(text, width_feedback.DEFAULT_INTEGRAL_GAIN)
+        return width_feedback.make_path_integral_policy(env, gain), {"policy": "width-integral-path", "gain": gain}
     if is_checkpoint(text):
         import jax
 
@@ -96,4 +106,4 @@ def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
         return ((lambda obs, key=None: policy.batched(obs, key0 if key is None else key)),
                 {"policy": "checkpoint", "checkpoint": os.path.abspath(text)})
     raise ValueError(f"policy {text!r}: expected baseline, constant:SPEED,OFFSET, width-feedback[:GAIN], "
-                     "width-integral[:GAIN], an existing checkpoint directory or a policy bundle file")
+                     "width-integral[:GAIN], width-integral-path[:GAIN], an existing checkpoint directory or a policy bundle file")

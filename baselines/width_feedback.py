@@ -137,14 +137,69 @@ def integral_policy(planned_width_mm: float, gain: float = DEFAULT_INTEGRAL_GAIN
         if pixels.shape[-3:] != (PIXELS, PIXELS, 3) or last.shape[-1:] != (2,):
             raise ValueError(f"obs must hold {PIXELS_KEY!r} (..., {PIXELS}, {PIXELS}, 3) and {STATE_KEY!r} (..., 2), "
                              f"got {pixels.shape} and {last.shape}")
-        v_last = action_speed(last[..., 0])
         ratio = observed_width_mm(pixels, mask, coverage_level) / planned_width_mm
-        step = jnp.where(ratio < min_seen, 1.0, jnp.clip(ratio, 1.0 / max_ratio, max_ratio) ** gain)
-        v = jnp.clip(v_last * step, MIN_SPEED_MM_S, MAX_SPEED_MM_S)
-        a0 = speed_action(v)
-        return jnp.stack([a0, jnp.zeros_like(a0)], axis=-1).astype(jnp.float32)
+        return _integral_action(last, ratio, gain, min_seen, max_ratio)
 
     return policy
+
+
+def _integral_action(last, ratio, gain: float, min_seen: float, max_ratio: float):
+    """(..., 2) the integral law's action from the last action (..., 2) and the width ratio (...)."""
+    v_last = action_speed(last[..., 0])
+    step = jnp.where(ratio < min_seen, 1.0, jnp.clip(ratio, 1.0 / max_ratio, max_ratio) ** gain)
+    v = jnp.clip(v_last * step, MIN_SPEED_MM_S, MAX_SPEED_MM_S)
+    a0 = speed_action(v)
+    return jnp.stack([a0, jnp.zeros_like(a0)], axis=-1).astype(jnp.float32)
+
+
+PATH_NEAR_POINTS = 4  # bead-profile points the path-reading law averages: 0.31 to 0.69 mm behind
+
+
+def path_integral_policy(gain: float = DEFAULT_INTEGRAL_GAIN, near: int = PATH_NEAR_POINTS, min_seen: float = 0.5,
+                         max_ratio: float = 1.25) -> Callable:
+    """policy_fn(obs, key) -> (..., 2): the integral law with the width read across the path
+    (the env's `observe_bead` profile) instead of a window of view columns, so that it follows
+    the bead around turns.
+
+    obs["state"]: (..., 2 + 12) from an env made with observe_action=True (action_history 1)
+    and observe_bead=True in its coverage view: the last action, then the bead's width over the
+    planned width at 12 distances behind the nozzle; the law averages the `near` nearest
+    (0.31 to 0.69 mm behind for 4, the span of the column window)."""
+    from diwbench.envs.print_env import BEAD_POINTS
+
+    gain = _nonneg("gain", gain, 4.0)
+    min_seen = _nonneg("min_seen", min_seen, 1.0)
+    if isinstance(near, bool) or not isinstance(near, numbers.Integral) or not 1 <= near <= BEAD_POINTS:
+        raise ValueError(f"near must be an integer in [1, {BEAD_POINTS}], got {near!r}")
+    if isinstance(max_ratio, bool) or not isinstance(max_ratio, numbers.Real) or not 1.0 <= float(max_ratio) <= 4.0:
+        raise ValueError(f"max_ratio must be a number in [1, 4], got {max_ratio!r}")
+    size = 2 + BEAD_POINTS
+
+    def policy(obs, key=None):
+        del key
+        state = obs.get(STATE_KEY) if isinstance(obs, dict) else None
+        if state is None or state.shape[-1:] != (size,):
+            raise ValueError(f"the path-reading integral law reads obs[{STATE_KEY!r}] (..., {size}): the last action "
+                             "and the bead profile; make the env with observe_action=True, observe_bead=True "
+                             f"(--env observe_action=true --env observe_bead=true), got "
+                             f"{None if state is None else state.shape}")
+        ratio = jnp.mean(state[..., 2:2 + near], axis=-1)
+        return _integral_action(state[..., :2], ratio, gain, min_seen, float(max_ratio))
+
+    return policy
+
+
+def make_path_integral_policy(env, gain: float = DEFAULT_INTEGRAL_GAIN) -> Callable:
+    """`path_integral_policy` for an outline env in its coverage view, made with
+    observe_action=True (action_history 1) and observe_bead=True; ValueError naming what is missing."""
+    if _coverage_level(env) is not None:
+        raise ValueError("the path-reading integral law reads widths: it needs the coverage view "
+                         "(deposit_view=coverage, the outline's default)")
+    if not getattr(env, "observe_action", False) or not getattr(env, "observe_bead", False) \
+            or getattr(env, "action_history", 1) != 1:
+        raise ValueError("the path-reading integral law needs the env's observe_action and observe_bead, "
+                         "action_history 1 (--env observe_action=true --env observe_bead=true)")
+    return path_integral_policy(gain)
 
 
 def _coverage_level(env) -> float | None:

@@ -194,9 +194,52 @@ def test_integral_law_cancels_a_flow_offset_that_the_proportional_law_only_reduc
     assert rows(v_p) < 14
 
 
+def test_path_integral_law_reads_the_near_bead_profile_and_names_a_missing_state():
+    import types
+
+    law = width_feedback.path_integral_policy(0.25)
+    far = np.full(12 - width_feedback.PATH_NEAR_POINTS, 5.0)  # the law reads the near points only
+
+    def speed(v_last, near_ratio):
+        near = np.full(width_feedback.PATH_NEAR_POINTS, near_ratio)
+        state = np.concatenate([_last(v_last)[0], near, far])[None].astype(np.float32)
+        a = np.asarray(law({"pixels/view": np.zeros((1, 84, 84, 3), np.float32), "state": state}))
+        assert a.shape == (1, 2) and a[0, 1] == 0.0
+        return _speed(a[0])
+
+    assert speed(1.2, 1.0) == pytest.approx(1.2, rel=1e-5)
+    assert speed(1.2, 1.1) == pytest.approx(1.2 * 1.1**0.25, rel=1e-4)  # wider than planned: faster
+    assert speed(1.2, 0.9) == pytest.approx(1.2 * 0.9**0.25, rel=1e-4)
+    assert speed(1.2, 3.0) == pytest.approx(1.2 * 1.25**0.25, rel=1e-4)  # clipped
+    assert speed(1.2, 0.2) == pytest.approx(1.2, rel=1e-5)  # no bead yet: held
+    with pytest.raises(ValueError, match="observe_bead"):
+        law({"pixels/view": np.zeros((1, 84, 84, 3), np.float32), "state": _last(1.0)})
+    env = types.SimpleNamespace(task="outline", deposit_view="coverage", observe_action=True, observe_bead=False,
+                                action_history=1)
+    with pytest.raises(ValueError, match="observe_action and observe_bead"):
+        width_feedback.make_path_integral_policy(env)
+    with pytest.raises(ValueError, match="coverage view"):
+        width_feedback.make_path_integral_policy(types.SimpleNamespace(
+            task="outline", deposit_view="height", coverage_threshold_mm=0.02, height_scale_mm=0.5))
+    with pytest.raises(ValueError, match="near must be"):
+        width_feedback.path_integral_policy(near=0)
+    # by name, on the env the tools make for it: after a reset (no bead) it holds the planned speed
+    import diwbench
+    import jax
+
+    from baselines.controllers import needed_overrides
+
+    env = diwbench.make("Outline-Tiny-Noisy-v0", **needed_overrides(["width-integral-path"]))
+    fn, info = parse_policy("width-integral-path:0.3", env)
+    assert info == {"policy": "width-integral-path", "gain": 0.3}
+    obs = jax.tree_util.tree_map(lambda x: x[None], jax.jit(env.reset_to)(jax.random.PRNGKey(0), 0).obs)
+    assert _speed(np.asarray(fn(obs, None))[0]) == pytest.approx(env.planned_speed_mm_s, rel=1e-5)
+
+
 def test_tools_make_the_env_that_a_controller_needs():
     from baselines.controllers import env_overrides_for, needed_overrides
 
+    assert needed_overrides(["baseline", "width-integral-path"]) == {"observe_action": True, "observe_bead": True}
     assert needed_overrides(["baseline", "width-integral:0.3"]) == {"observe_action": True}
     assert needed_overrides(["baseline", "width-feedback"]) == {}
     assert env_overrides_for(["baseline", "width-integral"], {"deposit_view": "height"}) == {
