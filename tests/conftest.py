@@ -12,7 +12,8 @@ the 2-core machine, running 66 ms). With its loop-fusion emitters off and LLVM a
 (`TEST_XLA_FLAGS`) the same program compiled in 10.5 s and ran in 76 ms: the suite compiles
 far more than it runs. The flags change only how XLA generates CPU code, not what it computes
 (to float rounding, within every test's tolerance); they are added to XLA_FLAGS unless
-DIWBENCH_TEST_XLA_FLAGS=0 (then the suite compiles as users' programs do).
+DIWBENCH_TEST_XLA_FLAGS=0 (then the suite compiles as users' programs do), and only if this
+jaxlib's XLA accepts them (it aborts on an unknown flag; checked once, in a subprocess).
 """
 
 from __future__ import annotations
@@ -22,13 +23,31 @@ import os
 TEST_XLA_FLAGS = ("--xla_cpu_use_fusion_emitters=false", "--xla_backend_optimization_level=1")
 
 
+def _xla_accepts(flags: list[str]) -> bool:
+    """True if this jaxlib's XLA starts with `flags` (XLA aborts the process on an unknown flag,
+    so a jaxlib that renamed one must not take the whole suite down): ~2 s, in a subprocess."""
+    import subprocess
+    import sys
+
+    env = {**os.environ, "XLA_FLAGS": " ".join(flags), "JAX_PLATFORMS": "cpu"}
+    try:
+        r = subprocess.run([sys.executable, "-c", "import jax; jax.devices()"], env=env, capture_output=True,
+                           timeout=120)
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return r.returncode == 0
+
+
 def _add_test_xla_flags() -> None:
-    if os.environ.get("DIWBENCH_TEST_XLA_FLAGS", "1") == "0":
-        return
+    if os.environ.get("DIWBENCH_TEST_XLA_FLAGS", "1") == "0" or os.environ.get("PYTEST_XDIST_WORKER"):
+        return  # off, or a worker: the controller process has set XLA_FLAGS for it already
     flags = os.environ.get("XLA_FLAGS", "").split()
     names = {f.split("=")[0] for f in flags}
     flags += [f for f in TEST_XLA_FLAGS if f.split("=")[0] not in names]  # the caller's own values win
-    os.environ["XLA_FLAGS"] = " ".join(flags)
+    if _xla_accepts(flags):
+        os.environ["XLA_FLAGS"] = " ".join(flags)
+    else:
+        print(f"tests/conftest.py: this jaxlib rejects {' '.join(TEST_XLA_FLAGS)}; compiling with XLA's defaults")
 
 
 _add_test_xla_flags()  # at import: before any test initialises a JAX backend (XLA reads it then)
