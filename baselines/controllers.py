@@ -32,9 +32,9 @@ def needed_overrides(policies: list[str]) -> dict[str, Any]:
     """The `diwbench.make` overrides that the POLICY strings need of their env (the integral
     width feedback reads the observed last action: observe_action=True)."""
     out = {}
-    if any(p == "width-integral" or p.startswith("width-integral:") for p in policies):
+    if any(_is_named(p, "width-integral") for p in policies):
         out["observe_action"] = True
-    if any(p == "width-integral-path" or p.startswith("width-integral-path:") for p in policies):
+    if any(_is_named(p, "width-integral-path") for p in policies):
         out.update(observe_action=True, observe_bead=True)
     return out
 
@@ -55,6 +55,11 @@ def env_overrides_for(policies: list[str], given: dict[str, Any] | None = None) 
     them, `checkpoint_overrides`), plus what a named controller needs (`needed_overrides`)."""
     base = checkpoint_overrides(policies) if given is None else dict(given)
     return {**needed_overrides(policies), **base}
+
+
+def _is_named(text: str, name: str) -> bool:
+    """True if the POLICY string is `name` or `name:ARGS`."""
+    return text == name or text.startswith(name + ":")
 
 
 def _gain(text: str, default: float) -> float:
@@ -80,17 +85,17 @@ def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
         except ValueError:
             raise ValueError(f"policy {text!r}: expected constant:SPEED_MM_S,OFFSET_MM, e.g. constant:1.0,0.0") from None
         return path_planner.constant_policy(speed, offset), {"policy": "constant", "speed_mm_s": speed, "offset_mm": offset}
-    if text == "width-feedback" or text.startswith("width-feedback:"):
+    if _is_named(text, "width-feedback"):
         from baselines import width_feedback
 
         gain = _gain(text, width_feedback.DEFAULT_GAIN)
         return width_feedback.make_policy(env, gain), {"policy": "width-feedback", "gain": gain}
-    if text == "width-integral" or text.startswith("width-integral:"):
+    if _is_named(text, "width-integral"):
         from baselines import width_feedback
 
         gain = _gain(text, width_feedback.DEFAULT_INTEGRAL_GAIN)
         return width_feedback.make_integral_policy(env, gain), {"policy": "width-integral", "gain": gain}
-    if text == "width-integral-path" or text.startswith("width-integral-path:"):
+    if _is_named(text, "width-integral-path"):
         from baselines import width_feedback
 
         gain = _gain(text, width_feedback.DEFAULT_INTEGRAL_GAIN)

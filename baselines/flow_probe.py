@@ -72,19 +72,27 @@ def rear_columns_mask(band_mm: float = DEFAULT_BAND_MM) -> tuple[np.ndarray, np.
     return window.any(axis=1).astype(np.float32), np.flatnonzero(window.any(axis=0))
 
 
+def _checked_measure(env, measure: str) -> float | None:
+    """The env's coverage level in view units (None: a coverage view), once `measure` is known
+    to suit the view; ValueError naming it otherwise."""
+    from baselines.width_feedback import _coverage_level
+
+    if measure not in MEASURES:
+        raise ValueError(f"measure must be one of {list(MEASURES)}, got {measure!r}")
+    level = _coverage_level(env)
+    if measure == "area" and level is None:
+        raise ValueError("measure 'area' needs a height view (--env deposit_view=height): a coverage view is 0/1")
+    return level
+
+
 def column_profile(env, band_mm: float = DEFAULT_BAND_MM, measure: str = "width"):
     """per_step function for `print_slices`: (N, C) per view column behind the nozzle, within
     `band_mm` of the path, from the batched state's observations: the bead's width (mm,
     "width") or its cross-section (mm^2, "area", height views only)."""
-    from baselines.width_feedback import _coverage_level
     from diwbench.envs.observation import PIXELS_KEY, VIEW_MM, VIEW_PIXELS
 
-    if measure not in MEASURES:
-        raise ValueError(f"measure must be one of {list(MEASURES)}, got {measure!r}")
+    level = _checked_measure(env, measure)
     rows, cols = rear_columns_mask(band_mm)
-    level = _coverage_level(env)
-    if measure == "area" and level is None:
-        raise ValueError("measure 'area' needs a height view (--env deposit_view=height): a coverage view is 0/1")
     scale = VIEW_MM / VIEW_PIXELS * (env.height_scale_mm if measure == "area" else 1.0)
     rows_j, cols_j = jnp.asarray(rows), jnp.asarray(cols)
 
@@ -98,34 +106,23 @@ def column_profile(env, band_mm: float = DEFAULT_BAND_MM, measure: str = "width"
     return profile
 
 
-def path_distances_mm() -> np.ndarray:
-    """(D,) arc distances (mm) behind the nozzle at which `path_profile` reads the bead."""
-    from diwbench.envs.bead_profile import profile_distances_mm
-
-    return profile_distances_mm()
-
-
 def path_profile(env, band_mm: float = DEFAULT_BAND_MM, measure: str = "width"):
     """per_step function for `print_slices`: (N, D) the bead read across the path itself at the
-    `path_distances_mm` behind the nozzle (`diwbench.envs.bead_profile`), from the batched
+    `bead_profile.profile_distances_mm` behind the nozzle (`diwbench.envs.bead_profile`), from the batched
     state's observations: its width (mm, "width") or cross-section (mm^2, "area", height
     views). Unlike `column_profile`'s band fixed behind the nozzle, it follows the path around
     turns, taking the path from the env's routes (the plan, which the view's path channel shows)."""
-    from baselines.width_feedback import _coverage_level
     from diwbench.envs import route as route_lib
     from diwbench.envs.bead_profile import bead_profile
     from diwbench.envs.observation import PIXELS_KEY
 
-    if measure not in MEASURES:
-        raise ValueError(f"measure must be one of {list(MEASURES)}, got {measure!r}")
-    level = _coverage_level(env)
-    if measure == "area" and level is None:
-        raise ValueError("measure 'area' needs a height view (--env deposit_view=height): a coverage view is 0/1")
+    level = _checked_measure(env, measure)
     threshold = level if measure == "width" else None
     scale = env.height_scale_mm if measure == "area" else 1.0
 
     def one(channel, route, s, nozzle_xy):
-        return bead_profile(channel, route, s, nozzle_xy, band_mm=band_mm, threshold=threshold, scale=scale)
+        heading = route_lib.heading_at(route, s)  # the view's, as the env turns it
+        return bead_profile(channel, route, s, nozzle_xy, heading, band_mm=band_mm, threshold=threshold, scale=scale)
 
     def profile(state) -> jax.Array:
         ps = state.pipeline_state

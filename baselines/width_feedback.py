@@ -123,9 +123,7 @@ def integral_policy(planned_width_mm: float, gain: float = DEFAULT_INTEGRAL_GAIN
         raise ValueError(f"planned_width_mm must be > 0, got {planned_width_mm}")
     gain = _nonneg("gain", gain, 4.0)
     min_seen = _nonneg("min_seen", min_seen, 1.0)
-    if isinstance(max_ratio, bool) or not isinstance(max_ratio, numbers.Real) or not 1.0 <= float(max_ratio) <= 4.0:
-        raise ValueError(f"max_ratio must be a number in [1, 4], got {max_ratio!r}")
-    max_ratio = float(max_ratio)
+    max_ratio = _checked_max_ratio(max_ratio)
     mask = window_mask(window_mm, band_mm)
 
     def policy(obs, key=None):
@@ -141,6 +139,12 @@ def integral_policy(planned_width_mm: float, gain: float = DEFAULT_INTEGRAL_GAIN
         return _integral_action(last, ratio, gain, min_seen, max_ratio)
 
     return policy
+
+
+def _checked_max_ratio(max_ratio) -> float:
+    if isinstance(max_ratio, bool) or not isinstance(max_ratio, numbers.Real) or not 1.0 <= float(max_ratio) <= 4.0:
+        raise ValueError(f"max_ratio must be a number in [1, 4], got {max_ratio!r}")
+    return float(max_ratio)
 
 
 def _integral_action(last, ratio, gain: float, min_seen: float, max_ratio: float):
@@ -171,8 +175,7 @@ def path_integral_policy(gain: float = DEFAULT_INTEGRAL_GAIN, near: int = PATH_N
     min_seen = _nonneg("min_seen", min_seen, 1.0)
     if isinstance(near, bool) or not isinstance(near, numbers.Integral) or not 1 <= near <= BEAD_POINTS:
         raise ValueError(f"near must be an integer in [1, {BEAD_POINTS}], got {near!r}")
-    if isinstance(max_ratio, bool) or not isinstance(max_ratio, numbers.Real) or not 1.0 <= float(max_ratio) <= 4.0:
-        raise ValueError(f"max_ratio must be a number in [1, 4], got {max_ratio!r}")
+    max_ratio = _checked_max_ratio(max_ratio)
     size = 2 + BEAD_POINTS
 
     def policy(obs, key=None):
@@ -184,7 +187,7 @@ def path_integral_policy(gain: float = DEFAULT_INTEGRAL_GAIN, near: int = PATH_N
                              f"(--env observe_action=true --env observe_bead=true), got "
                              f"{None if state is None else state.shape}")
         ratio = jnp.mean(state[..., 2:2 + near], axis=-1)
-        return _integral_action(state[..., :2], ratio, gain, min_seen, float(max_ratio))
+        return _integral_action(state[..., :2], ratio, gain, min_seen, max_ratio)
 
     return policy
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from baselines import flow_probe
+from diwbench.envs.bead_profile import profile_distances_mm
 from diwbench.envs.observation import PIXELS_KEY, VIEW_MM, VIEW_PIXELS, view_offsets_mm
 
 
@@ -179,7 +180,7 @@ def test_path_profile_follows_the_bead_around_a_corner_that_the_columns_lose():
                                sim=types.SimpleNamespace(nozzle_pos=jnp.array([[2.0, 1.0, 0.2]])))
     state = types.SimpleNamespace(obs={PIXELS_KEY: jnp.asarray(view)}, pipeline_state=ps)
     w = np.asarray(flow_probe.path_profile(env)(state))
-    d = flow_probe.path_distances_mm()
+    d = profile_distances_mm()
     assert w.shape == (1, len(d)) and d[0] > 0.25 and d[-1] < VIEW_MM / 2
     assert (d < 1.0).any() and (d > 1.0).any()  # both legs are read
     clear = np.abs(d - 1.0) >= 0.3  # across-lines (+-0.5 mm) that miss the other leg's bead

@@ -34,21 +34,21 @@ def profile_distances_mm() -> np.ndarray:
     return np.arange(mask_half_mm + PROFILE_STEP_MM / 2, VIEW_MM / 2, PROFILE_STEP_MM, dtype=np.float32)
 
 
-def bead_profile(channel: jax.Array, route, s, nozzle_xy: jax.Array, *, band_mm: float = 0.5,
+def bead_profile(channel: jax.Array, route, s, nozzle_xy: jax.Array, heading_rad, *, band_mm: float = 0.5,
                  threshold: float | None = None, scale: float = 1.0) -> jax.Array:
     """(D,) the bead across the path at `profile_distances_mm` behind the nozzle (module doc).
 
     channel: the view's deposit channel (84, 84), rows v (left of travel), columns u (along
     travel). route: one route (`route.take`); s: the nozzle's arc length on it (mm);
-    nozzle_xy: (2,) mm, the view's centre. threshold: if given, samples count as 1 above it
+    nozzle_xy: (2,) mm, the view's centre; heading_rad: the view's turn (its +u, rad), as the
+    env computed it for the view. threshold: if given, samples count as 1 above it
     (a width from a height channel). scale: multiplies the sum (1: width in mm; the height
     scale: cross-section in mm^2). One env; vmap for a batch.
     """
     half = int(round(float(band_mm) / PIXEL_MM))
     across = jnp.asarray(np.arange(-half, half + 1, dtype=np.float32) * PIXEL_MM)  # (W,)
     behind = jnp.asarray(profile_distances_mm())  # (D,)
-    heading = route_lib.heading_at(route, s)
-    cos_h, sin_h = jnp.cos(heading), jnp.sin(heading)
+    cos_h, sin_h = jnp.cos(heading_rad), jnp.sin(heading_rad)
     points, dirs = jax.vmap(lambda d: route_lib.point_at(route, s - d))(behind)  # (D, 2) each
     normals = jnp.stack([-dirs[:, 1], dirs[:, 0]], axis=-1)
     rel = points[:, None, :] + across[None, :, None] * normals[:, None, :] - nozzle_xy  # (D, W, 2)

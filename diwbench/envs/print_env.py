@@ -390,17 +390,17 @@ class PrintEnv(Env):
             height_scale_mm=self.height_scale_mm, state=ps.recent_actions.reshape(-1) if self.observe_action else None,
         )
         if self.observe_bead:
-            bead = self._bead_profile(obs[PIXELS_KEY][..., 0], route, ps.s, ps.sim.nozzle_pos[:2])
+            bead = self._bead_profile(obs[PIXELS_KEY][..., 0], route, ps.s, ps.sim.nozzle_pos[:2], heading)
             obs[STATE_KEY] = jnp.concatenate([obs[STATE_KEY], bead]) if STATE_KEY in obs else bead
         return obs
 
-    def _bead_profile(self, channel, route, s, nozzle_xy) -> jax.Array:
+    def _bead_profile(self, channel, route, s, nozzle_xy, heading) -> jax.Array:
         """(BEAD_POINTS,) the observe_bead read-out, about 1 for the planned bead (see __init__)."""
         if self.deposit_view == "coverage":
-            width = bead_profile_lib.bead_profile(channel, route, s, nozzle_xy)
+            width = bead_profile_lib.bead_profile(channel, route, s, nozzle_xy, heading)
             return width / self.bead_width_mm
         planned_mm2 = self.flow_mm3_s / self.planned_speed_mm_s  # planned cross-section
-        area = bead_profile_lib.bead_profile(channel, route, s, nozzle_xy, scale=self.height_scale_mm)
+        area = bead_profile_lib.bead_profile(channel, route, s, nozzle_xy, heading, scale=self.height_scale_mm)
         return area / planned_mm2
 
     def _metrics(self, ps: PrintState, route, deposit, C, T, factor) -> dict[str, jax.Array]:
