@@ -34,7 +34,10 @@ the calibrated path planner's (`ResidualActionWrapper`; the sum clipped to [-1, 
 action head starts near 0 (`--policy-init-scale`, orthogonal gain 0.01 as in Stable-Baselines3),
 so training starts from the baseline it is scored against instead of from a random constant
 controller, and explores around it; the Gaussian's mean is soft-saturated into (-1, 1)
-(`--action-mean-clip`). `--action-center zero` gives absolute actions.
+(`--action-mean-clip`). `--action-center flow_estimate` adds them instead to the action of a
+hand-written observer, the flow-estimate law (`baselines.flow_estimate`), computed from the
+same observation: residual RL, where the policy learns what the law gets wrong. `--action-center
+zero` gives absolute actions.
 
 A run directory (--out) holds config.json (hyper-parameters, plan, devices, versions),
 progress.csv and TensorBoard event files (tensorboard/), Brax's Orbax checkpoints
@@ -101,8 +104,8 @@ class PPOConfig:
     action_distribution: str = "normal"  # or "tanh_normal" (see network_factory)
     init_action_std: float = 0.3  # the "normal" policy's std at the start (actions in [-1, 1])
     policy_init_scale: float | None = 0.01  # orthogonal init gain of the action head; None: Brax's
-    action_center: str = "path_planner"  # residual around the calibrated path planner, or "zero"
-    center_speed_factor: float = 1.0  # "path_planner": the centre's speed, x the calibrated speed
+    action_center: str = "path_planner"  # residual around the calibrated path planner, "flow_estimate" or "zero"
+    center_speed_factor: float = 1.0  # the centre's speed, x the calibrated speed (not with "zero")
     action_mean_clip: float | None = 1.0  # "normal": mean soft-saturated into (-c, c); None: unbounded
     action_scale: tuple[float, ...] | None = None  # per-channel reach of the policy's action, [0, 1]; None: 1
     env_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
@@ -136,9 +139,17 @@ class PPOConfig:
         if not (isinstance(f, (int, float)) and not isinstance(f, bool) and 0.5 <= f <= 1.5):
             raise ValueError(f"center_speed_factor must be in [0.5, 1.5] (the residual centre's speed as a multiple "
                              f"of the path planner's calibrated speed), got {f!r}")
-        if f != 1.0 and self.action_center != "path_planner":
+        if f != 1.0 and self.action_center == "zero":
             raise ValueError(f"center_speed_factor ({f}) scales the path planner's speed: it needs "
-                             f"action_center 'path_planner', got {self.action_center!r}")
+                             f"action_center 'path_planner' or 'flow_estimate', got {self.action_center!r}")
+        if self.action_center == "flow_estimate":
+            from baselines.flow_estimate import ENV_OVERRIDES
+
+            missing = {k: v for k, v in ENV_OVERRIDES.items() if self.env_overrides.get(k) != v}
+            if missing:
+                flags = " ".join(f"--env {k}={json.dumps(v)}" for k, v in missing.items())
+                raise ValueError(f"action_center 'flow_estimate' reads the bead profile and the last actions: "
+                                 f"it needs the env overrides {ENV_OVERRIDES} (missing: {flags})")
         _check_positive_or_none("policy_init_scale", self.policy_init_scale,
                                 "gain of the action head's orthogonal init", "None (Brax's lecun_uniform)")
         _check_positive_or_none("action_mean_clip", self.action_mean_clip, "bound of the Gaussian's mean", "None")
@@ -186,9 +197,11 @@ def _check_positive_or_none(name: str, value, meaning: str, off: str) -> None:
         raise ValueError(f"{name} must be in (0, 10] ({meaning}) or {off}, got {value!r}")
 
 
-ACTION_CENTERS = ("path_planner", "zero")
+ACTION_CENTERS = ("path_planner", "flow_estimate", "zero")
 """What the policy's action is added to (`ResidualActionWrapper`): the calibrated path
-planner's action (a residual policy: an action of 0 prints as the baseline does) or 0."""
+planner's action (a residual policy: an action of 0 prints as the baseline does), the action of
+the flow-estimate law (`baselines.flow_estimate`, computed from each observation: an action of 0
+prints as that law does), or 0."""
 
 _LEGACY = {"policy_init_scale": None, "action_center": "zero", "action_mean_clip": None}
 """The values of fields that runs written before them were trained with (read by from_json)."""
@@ -413,12 +426,13 @@ class Policy:
     dict {"pixels/view": (84, 84, 3)}, jit-compiled; `batched(obs, key) -> actions` (n, 2).
     Actions are clipped to [-1, 1] as the environment clips them (a Gaussian policy's mean or
     samples may lie outside; a tanh-normal's never do). A residual policy's network output is
-    scaled by `action_scale` (2,) and added to `action_center` (2,) first, as
-    `ResidualActionWrapper` did in training."""
+    scaled by `action_scale` (2,) and added to `action_center` (2,) first, or, for a run centred
+    on a law (`center_law`, config.json's `action_center_law`), to that law's action on the same
+    observation, as `ResidualActionWrapper` did in training."""
 
     def __init__(self, infer: Callable, step_dir: str, step: int, observation_size: Any, deterministic: bool,
                  action_center: Sequence[float] | None = None, action_scale: Sequence[float] | None = None,
-                 run: dict[str, Any] | None = None):
+                 run: dict[str, Any] | None = None, center_law: dict[str, Any] | None = None):
         import jax
         import jax.numpy as jnp
 
@@ -428,12 +442,14 @@ class Policy:
         self.run = run  # the run's config.json (None if it has none): task, env overrides
         self.action_center = None if action_center is None else np.asarray(action_center, np.float32)
         center = 0.0 if action_center is None else jnp.asarray(self.action_center)
+        self.center_law = center_law
+        law = None if center_law is None else center_controller(center_law)
         self.action_scale = None if action_scale is None else np.asarray(action_scale, np.float32)
         scale = 1.0 if action_scale is None else jnp.asarray(self.action_scale)
         key0 = jax.random.PRNGKey(0)
 
         def act(obs, key):
-            return residual_action(infer(obs, key)[0], center, scale)
+            return residual_action(infer(obs, key)[0], center if law is None else law(obs), scale)
 
         def single(obs):
             batched = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32)[None], obs)
@@ -495,7 +511,7 @@ def _load_policy_dir(checkpoint: str, deterministic: bool, action_scale: Sequenc
 
         scale = checked_action_scale(action_scale, 2, "action_scale").tolist()
     return Policy(infer, source or step_dir, step, obs_size, deterministic, action_center=center, action_scale=scale,
-                  run=run)
+                  run=run, center_law=(run or {}).get("action_center_law"))
 
 
 # --------------------------------------------------------------------------------------------
@@ -719,11 +735,12 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
     build_s = time.perf_counter() - t_build
     # a resumed run keeps the centre it started with, whatever the calibration says now
     center = (saved or {}).get("action_center_value") or action_center_for(cfg, env)
+    law = saved.get("action_center_law") if saved is not None else action_center_law(cfg, env)
     scale = (saved or {}).get("action_scale_value") or action_scale_for(cfg, env)
-    if any(c != 0.0 for c in center) or any(k != 1.0 for k in scale):
+    if law is not None or any(c != 0.0 for c in center) or any(k != 1.0 for k in scale):
         from diwbench.envs.wrappers import ResidualActionWrapper
 
-        env = ResidualActionWrapper(env, center, scale)
+        env = ResidualActionWrapper(env, center if law is None else center_controller(law), scale)
     if wrap_env_fn is None:
         wrap_env_fn = default_wrap_env_fn()
     episode_length = int(env.episode_limit)
@@ -737,7 +754,7 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
     config_record = {
         "task": cfg.task, "hyperparameters": cfg.to_json(), "devices": devices, "versions": _versions(),
         "observation_size": obs_size, "action_size": int(env.action_size), "episode_length": episode_length,
-        "action_center_value": list(center), "action_scale_value": list(scale),
+        "action_center_value": list(center), "action_center_law": law, "action_scale_value": list(scale),
         "steps_per_training_step": cfg.steps_per_training_step, "total_steps": total, "segments": segments,
         "annealing": ("learning rate: linear to 0 per minibatch update (optax schedule given to Brax's Adam); "
                       "entropy cost: constant per segment at the linear schedule's midpoint value"),
@@ -746,7 +763,7 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
                       cfg.action_distribution.replace("_", "-"),
                       f" (initial std {cfg.init_action_std:g}, state-independent, clipped to [-1, 1] by the env)"
                       if cfg.action_distribution == "normal" else "",
-                      f"; actions added to {cfg.action_center.replace('_', ' ')} action" if cfg.action_center != "zero" else "")
+                      f"; actions added to the {cfg.action_center.replace('_', ' ')} action" if cfg.action_center != "zero" else "")
                    + (f" at {cfg.center_speed_factor:g}x its speed" if cfg.center_speed_factor != 1.0 else "")
                    + (f", scaled by {list(scale)} per channel" if any(k != 1.0 for k in scale) else ""),
     }
@@ -825,7 +842,8 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
 def action_center_for(cfg: PPOConfig, env) -> list[float]:
     """The action (env units, [-1, 1] each) that the policy's actions are added to: for
     "path_planner" the calibrated path planner's (speed from `baselines.calibration` times
-    cfg.center_speed_factor, offset 0), for "zero" zeros. ValueError naming the option when the
+    cfg.center_speed_factor, offset 0), for "zero" zeros; for "flow_estimate" the law's action
+    where it estimates the planned flow (the same; `action_center_law` gives the law). ValueError naming the option when the
     task has no calibration or the scaled speed leaves the env's range."""
     if cfg.action_center == "zero":
         return [0.0] * int(env.action_size)
@@ -844,6 +862,30 @@ def action_center_for(cfg: PPOConfig, env) -> list[float]:
         raise ValueError(f"center_speed_factor {cfg.center_speed_factor}: the centre's speed {speed:.3f} mm/s is out "
                          f"of range ({err})") from None
     return [float(a) for a in np.asarray(action)]
+
+
+def action_center_law(cfg: PPOConfig, env) -> dict[str, Any] | None:
+    """For action_center "flow_estimate", the law the policy's actions are added to as a JSON
+    record (`baselines.flow_estimate.centre_record`, centred on cfg.center_speed_factor x the
+    calibrated planner speed; config.json's `action_center_law`); None for a fixed centre."""
+    if cfg.action_center != "flow_estimate":
+        return None
+    from baselines import flow_estimate
+
+    try:
+        return flow_estimate.centre_record(env, centre_factor=cfg.center_speed_factor)
+    except AttributeError as err:  # not a diwbench print env
+        raise ValueError(f"action_center 'flow_estimate' needs a diwbench outline env ({err})") from None
+
+
+def center_controller(law: dict[str, Any]) -> Callable:
+    """center(obs) -> (..., 2): the action of the law a run's actions are added to, from its
+    config.json record (`action_center_law`); ValueError naming the record if it is unknown."""
+    from baselines import flow_estimate
+
+    if isinstance(law, dict) and law.get("law") == "flow_estimate":
+        return flow_estimate.from_record(law)
+    raise ValueError(f"action_center_law {law!r}: unknown law (this version knows 'flow_estimate')")
 
 
 def action_scale_for(cfg: PPOConfig, env) -> list[float]:
@@ -958,6 +1000,7 @@ def evaluate(checkpoint: str, split: str = "held_out", task: str | None = None, 
         "task": task, "split": SPLITS[split], "checkpoint": policy.step_dir, "checkpoint_step": policy.step,
         "seed": seed, "n_slices": n, "wall_s": wall, "average_offset": stats,
         "action_scale": None if policy.action_scale is None else policy.action_scale.tolist(),
+        "action_center_law": policy.center_law,
         "mean_speed_mm_s": {"baseline": float(np.mean(base["mean_speed_mm_s"])),
                             "policy": float(np.mean(pol["mean_speed_mm_s"]))},
         "flow_tracking": {"baseline": flow_tracking_summary(base), "policy": flow_tracking_summary(pol)},
@@ -1048,10 +1091,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--action-mean-clip", type=float, default=d.action_mean_clip,
                    help="bound of the Gaussian policy's mean, soft-saturated (default 1); <= 0: unbounded")
     t.add_argument("--action-center", default=d.action_center, choices=list(ACTION_CENTERS),
-                   help="actions are corrections to the calibrated path planner's (default) or absolute")
+                   help="actions are corrections to the calibrated path planner's (default), to the flow-estimate "
+                        "law's (baselines.flow_estimate; needs its --env overrides) or absolute (zero)")
     t.add_argument("--center-speed-factor", type=float, default=d.center_speed_factor, metavar="F",
-                   help="with --action-center path_planner: centre the actions on F x the planner's calibrated "
-                        "speed (default 1; in [0.5, 1.5])")
+                   help="with --action-center path_planner or flow_estimate: centre the actions on F x the "
+                        "planner's calibrated speed (default 1; in [0.5, 1.5])")
     t.add_argument("--action-scale", type=_floats, default=d.action_scale, metavar="S_SPEED,S_OFFSET",
                    help="reach of the policy's action per channel, in [0, 1] (default 1,1); 1,0: speed only, "
                         "the offset stays on the planned path")

@@ -8,6 +8,8 @@ baselines.compare`): each POLICY string gives a batched policy_fn(obs, key) -> a
                                   observe_action; `needed_overrides` says so to the tools)
     width-integral-path[:GAIN]    the integral form reading the width across the path (the env's
                                   observe_bead profile) instead of view columns
+    flow-estimate[:GAIN]          the speed set by the flow factor estimated from the bead's
+                                  cross-section and the speeds that laid it (baselines.flow_estimate)
     DIR | BUNDLE                  a run directory of `python -m baselines.brax_ppo`, or its
                                   exported policy file (`brax_ppo export`, baselines.policy_bundle)
 """
@@ -18,7 +20,7 @@ import os
 from typing import Any, Callable
 
 POLICY_HELP = ("baseline | constant:SPEED,OFFSET | width-feedback[:GAIN] | width-integral[:GAIN] "
-               "| width-integral-path[:GAIN] | CHECKPOINT_DIR | POLICY_BUNDLE")
+               "| width-integral-path[:GAIN] | flow-estimate[:GAIN] | CHECKPOINT_DIR | POLICY_BUNDLE")
 
 
 def is_checkpoint(text: str) -> bool:
@@ -30,12 +32,17 @@ def is_checkpoint(text: str) -> bool:
 
 def needed_overrides(policies: list[str]) -> dict[str, Any]:
     """The `diwbench.make` overrides that the POLICY strings need of their env (the integral
-    width feedback reads the observed last action: observe_action=True)."""
+    width feedback reads the observed last action: observe_action=True; the flow estimate its
+    `ENV_OVERRIDES`)."""
     out = {}
     if any(_is_named(p, "width-integral") for p in policies):
         out["observe_action"] = True
     if any(_is_named(p, "width-integral-path") for p in policies):
         out.update(observe_action=True, observe_bead=True)
+    if any(_is_named(p, "flow-estimate") for p in policies):
+        from baselines.flow_estimate import ENV_OVERRIDES
+
+        out.update(ENV_OVERRIDES)
     return out
 
 
@@ -100,6 +107,12 @@ def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
 
         gain = _gain(text, width_feedback.DEFAULT_INTEGRAL_GAIN)
         return width_feedback.make_path_integral_policy(env, gain), {"policy": "width-integral-path", "gain": gain}
+    if _is_named(text, "flow-estimate"):
+        from baselines import flow_estimate
+
+        gain = _gain(text, flow_estimate.DEFAULT_GAIN)
+        return flow_estimate.make_policy(env, gain), {"policy": "flow-estimate", "gain": gain,
+                                                      "centre_factor": flow_estimate.DEFAULT_CENTRE_FACTOR}
     if is_checkpoint(text):
         import jax
 
@@ -111,4 +124,5 @@ def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
         return ((lambda obs, key=None: policy.batched(obs, key0 if key is None else key)),
                 {"policy": "checkpoint", "checkpoint": os.path.abspath(text)})
     raise ValueError(f"policy {text!r}: expected baseline, constant:SPEED,OFFSET, width-feedback[:GAIN], "
-                     "width-integral[:GAIN], width-integral-path[:GAIN], an existing checkpoint directory or a policy bundle file")
+                     "width-integral[:GAIN], width-integral-path[:GAIN], flow-estimate[:GAIN], an existing "
+                     "checkpoint directory or a policy bundle file")

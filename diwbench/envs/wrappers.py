@@ -11,8 +11,9 @@ a step); only a burst of more, such as the truncation of many episodes at once, 
 reset of the whole batch. The three branches give the same result (each env's reset key is
 its own). Pass `wrap_for_training` to `brax.training.agents.ppo.train` as `wrap_env_fn`.
 
-`ResidualActionWrapper` makes the action a (scaled) correction to a fixed one (a residual policy):
-the env receives clip(center + scale * action, -1, 1).
+`ResidualActionWrapper` makes the action a (scaled) correction to another (a residual policy):
+the env receives clip(center + scale * action, -1, 1), with `center` a fixed action or one that
+a controller computes from the observation.
 """
 
 from __future__ import annotations
@@ -94,23 +95,29 @@ class FreshAutoResetWrapper(Wrapper):
 
 class ResidualActionWrapper(Wrapper):
     """The wrapped env steps with clip(center + scale * action, -1, 1): a policy acting through
-    it gives corrections to the fixed action `center` (action_size,), in the env's normalised
-    units, and an action of 0 reproduces the controller that always commands `center`
-    (for a print env: the path planner at its calibrated speed; baselines.path_planner).
-    `scale` (action_size,) in [0, 1], default 1, is how far each channel's correction reaches:
-    0 keeps that channel at `center` whatever the policy outputs (e.g. a speed-only policy)."""
+    it gives corrections to the action `center` (action_size,), in the env's normalised units,
+    and an action of 0 reproduces the controller that commands `center`. `center` is a fixed
+    action (for a print env: the path planner at its calibrated speed; baselines.path_planner)
+    or a controller `center(obs) -> (action_size,)` of the env's current observation (the one
+    the policy acted on; e.g. baselines.flow_estimate). `scale` (action_size,) in [0, 1],
+    default 1, is how far each channel's correction reaches: 0 keeps that channel at `center`
+    whatever the policy outputs (e.g. a speed-only policy)."""
 
     def __init__(self, env: Env, center, scale=None):
         super().__init__(env)
-        c = np.asarray(center, np.float32)
-        if c.shape != (env.action_size,) or not np.all(np.isfinite(c)) or np.any(np.abs(c) > 1.0):
-            raise ValueError(f"center must be {env.action_size} finite values in [-1, 1] (the env's action "
-                             f"box), got {np.asarray(center).tolist()}")
-        self.center = c
+        if callable(center):
+            self.center = center
+        else:
+            c = np.asarray(center, np.float32)
+            if c.shape != (env.action_size,) or not np.all(np.isfinite(c)) or np.any(np.abs(c) > 1.0):
+                raise ValueError(f"center must be {env.action_size} finite values in [-1, 1] (the env's action "
+                                 f"box) or a controller center(obs), got {np.asarray(center).tolist()}")
+            self.center = c
         self.scale = np.ones(env.action_size, np.float32) if scale is None else checked_action_scale(scale, env.action_size)
 
     def step(self, state: State, action: jax.Array) -> State:
-        return self.env.step(state, residual_action(action, self.center, self.scale))
+        center = self.center(state.obs) if callable(self.center) else self.center
+        return self.env.step(state, residual_action(action, center, self.scale))
 
 
 def checked_action_scale(scale, n: int, name: str = "scale") -> np.ndarray:
