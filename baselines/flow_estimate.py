@@ -14,7 +14,7 @@ read-out `observe_bead` gives,
     v    = v_centre * clip(f, 1 / max_factor, max_factor) ** gain        (mm/s)
            (the last speed held where no point shows a bead: the start, a gap)
 
-v_centre is `centre_factor` x the calibrated planner speed. Gain 1 sets the speed in
+v_centre is `centre_factor` x the calibrated planner speed (default 1). Gain 1 sets the speed in
 proportion to the estimated flow, so the cross-section laid is the planned one where the
 estimate is right; it follows the flow with the delay of the beads it reads (1 to 3 steps,
 0.3 to 0.9 mm), which the flow oracle's delayed runs show costs little (docs/results.md,
@@ -37,7 +37,10 @@ from diwbench.envs.observation import STATE_KEY
 from diwbench.envs.print_env import BEAD_POINTS, MAX_SPEED_MM_S, MIN_SPEED_MM_S, STEP_MM, action_speed, speed_action
 
 DEFAULT_GAIN = 1.0
-DEFAULT_CENTRE_FACTOR = 1.115  # x the planner's calibrated speed: the flow oracle's best mean speed (session 13)
+# x the planner's calibrated speed. The estimate averages about 1.14 on the outline prints (at
+# 1.115 the law's mean speed was 1.53 mm/s on train and held-out slices alike), so 1.0 gives
+# about 1.39 mm/s, near the flow oracle's best 1.35 (docs/results.md, sessions 13 and 17)
+DEFAULT_CENTRE_FACTOR = 1.0
 NEAR_POINTS = 6  # profile points read: 0.31 to 0.94 mm behind the nozzle, laid 1 to 3 steps ago
 HISTORY = 6  # executed actions the env must observe: enough for every profile point (`laying_steps`)
 ENV_OVERRIDES = {"observe_action": True, "action_history": HISTORY, "observe_bead": True, "deposit_view": "height"}
