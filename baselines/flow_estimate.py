@@ -32,8 +32,8 @@ from typing import Callable
 import jax.numpy as jnp
 import numpy as np
 
+from baselines.law_inputs import checked_near, checked_number, state_vector
 from diwbench.envs.bead_profile import profile_distances_mm
-from diwbench.envs.observation import STATE_KEY
 from diwbench.envs.print_env import BEAD_POINTS, MAX_SPEED_MM_S, MIN_SPEED_MM_S, STEP_MM, action_speed, speed_action
 
 DEFAULT_GAIN = 1.0
@@ -73,12 +73,6 @@ def estimated_flow(state, planned_speed_mm_s: float, history: int = HISTORY, nea
     return f, count > 0
 
 
-def _number(name: str, value, lo: float, hi: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not lo <= float(value) <= hi:
-        raise ValueError(f"{name} must be a number in [{lo}, {hi}], got {value!r}")
-    return float(value)
-
-
 def estimate_policy(centre_speed_mm_s: float, planned_speed_mm_s: float, gain: float = DEFAULT_GAIN,
                     near: int = NEAR_POINTS, history: int = HISTORY, min_seen: float = 0.5,
                     max_factor: float = 2.0) -> Callable:
@@ -87,24 +81,19 @@ def estimate_policy(centre_speed_mm_s: float, planned_speed_mm_s: float, gain: f
     obs["state"]: (..., 2 history + 12) from an env made with `ENV_OVERRIDES` (history 6);
     planned_speed_mm_s: the env's `planned_speed_mm_s`, which its bead read-out is relative to;
     centre_speed_mm_s: the speed at the estimated factor 1."""
-    centre = _number("centre_speed_mm_s", centre_speed_mm_s, MIN_SPEED_MM_S, MAX_SPEED_MM_S)
-    planned = _number("planned_speed_mm_s", planned_speed_mm_s, MIN_SPEED_MM_S, MAX_SPEED_MM_S)
-    gain = _number("gain", gain, 0.0, 4.0)
-    min_seen = _number("min_seen", min_seen, 0.0, 1.0)
-    max_factor = _number("max_factor", max_factor, 1.0, 4.0)
-    if isinstance(near, bool) or not isinstance(near, numbers.Integral) or not 1 <= near <= BEAD_POINTS:
-        raise ValueError(f"near must be an integer in [1, {BEAD_POINTS}], got {near!r}")
+    centre = checked_number("centre_speed_mm_s", centre_speed_mm_s, MIN_SPEED_MM_S, MAX_SPEED_MM_S)
+    planned = checked_number("planned_speed_mm_s", planned_speed_mm_s, MIN_SPEED_MM_S, MAX_SPEED_MM_S)
+    gain = checked_number("gain", gain, 0.0, 4.0)
+    min_seen = checked_number("min_seen", min_seen, 0.0, 1.0)
+    max_factor = checked_number("max_factor", max_factor, 1.0, 4.0)
+    near = checked_near(near)
     laying_steps(history)  # checks history
     size = 2 * history + BEAD_POINTS
 
     def policy(obs, key=None):
         del key
-        state = obs.get(STATE_KEY) if isinstance(obs, dict) else None
-        if state is None or state.shape[-1:] != (size,):
-            raise ValueError(f"the flow-estimate law reads obs[{STATE_KEY!r}] (..., {size}): the last {history} "
-                             "actions and the bead profile; make the env with observe_action=True, "
-                             f"action_history={history}, observe_bead=True, deposit_view='height', got "
-                             f"{None if state is None else state.shape}")
+        state = state_vector(obs, size, "flow-estimate law", f"the last {history} actions and the bead profile",
+                             f"observe_action=True, action_history={history}, observe_bead=True, deposit_view='height'")
         f, seen = estimated_flow(state, planned, history, near, min_seen)
         v = centre * jnp.clip(f, 1.0 / max_factor, max_factor) ** gain
         v = jnp.where(seen, v, action_speed(state[..., 0]))
@@ -127,7 +116,7 @@ def centre_record(env, gain: float = DEFAULT_GAIN, centre_factor: float = DEFAUL
     if have != ENV_OVERRIDES:
         wanted = " ".join(f"--env {k}={str(v).lower()}" for k, v in ENV_OVERRIDES.items())
         raise ValueError(f"the flow-estimate law needs the env's {ENV_OVERRIDES} ({wanted}), got {have}")
-    centre = _number("centre_factor", centre_factor, 0.5, 1.5) * calibration.speed_for(env, calibration_file)
+    centre = checked_number("centre_factor", centre_factor, 0.5, 1.5) * calibration.speed_for(env, calibration_file)
     rec = {"law": "flow_estimate", "centre_speed_mm_s": float(centre),
            "planned_speed_mm_s": float(env.planned_speed_mm_s), "gain": float(gain), "near": NEAR_POINTS,
            "history": HISTORY}

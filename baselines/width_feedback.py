@@ -36,13 +36,13 @@ No library offers a controller of our observation; it is a few lines of JAX on t
 
 from __future__ import annotations
 
-import numbers
 from typing import Callable
 
 import jax.numpy as jnp
 import numpy as np
 
 from baselines import calibration
+from baselines.law_inputs import checked_near, checked_number, state_vector
 from diwbench.envs.observation import MASK_FRACTION, PIXELS_KEY, STATE_KEY, VIEW_MM, mask_bounds, view_offsets_mm
 from diwbench.envs.observation import VIEW_PIXELS as PIXELS
 from diwbench.envs.print_env import MAX_SPEED_MM_S, MIN_SPEED_MM_S, action_speed, speed_action
@@ -52,9 +52,7 @@ DEFAULT_INTEGRAL_GAIN = 0.25  # chosen on 16 training slices (docs/results.md, s
 
 
 def _nonneg(name: str, value, hi: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not 0.0 <= float(value) <= hi:
-        raise ValueError(f"{name} must be a number in [0, {hi}], got {value!r}")
-    return float(value)
+    return checked_number(name, value, 0.0, hi)
 
 
 def window_mask(window_mm: float = 0.5, band_mm: float = 0.5) -> np.ndarray:
@@ -142,9 +140,7 @@ def integral_policy(planned_width_mm: float, gain: float = DEFAULT_INTEGRAL_GAIN
 
 
 def _checked_max_ratio(max_ratio) -> float:
-    if isinstance(max_ratio, bool) or not isinstance(max_ratio, numbers.Real) or not 1.0 <= float(max_ratio) <= 4.0:
-        raise ValueError(f"max_ratio must be a number in [1, 4], got {max_ratio!r}")
-    return float(max_ratio)
+    return checked_number("max_ratio", max_ratio, 1.0, 4.0)
 
 
 def _integral_action(last, ratio, gain: float, min_seen: float, max_ratio: float):
@@ -173,19 +169,14 @@ def path_integral_policy(gain: float = DEFAULT_INTEGRAL_GAIN, near: int = PATH_N
 
     gain = _nonneg("gain", gain, 4.0)
     min_seen = _nonneg("min_seen", min_seen, 1.0)
-    if isinstance(near, bool) or not isinstance(near, numbers.Integral) or not 1 <= near <= BEAD_POINTS:
-        raise ValueError(f"near must be an integer in [1, {BEAD_POINTS}], got {near!r}")
+    near = checked_near(near)
     max_ratio = _checked_max_ratio(max_ratio)
     size = 2 + BEAD_POINTS
 
     def policy(obs, key=None):
         del key
-        state = obs.get(STATE_KEY) if isinstance(obs, dict) else None
-        if state is None or state.shape[-1:] != (size,):
-            raise ValueError(f"the path-reading integral law reads obs[{STATE_KEY!r}] (..., {size}): the last action "
-                             "and the bead profile; make the env with observe_action=True, observe_bead=True "
-                             f"(--env observe_action=true --env observe_bead=true), got "
-                             f"{None if state is None else state.shape}")
+        state = state_vector(obs, size, "path-reading integral law", "the last action and the bead profile",
+                             "observe_action=True, observe_bead=True (--env observe_action=true --env observe_bead=true)")
         ratio = jnp.mean(state[..., 2:2 + near], axis=-1)
         return _integral_action(state[..., :2], ratio, gain, min_seen, max_ratio)
 
