@@ -253,9 +253,10 @@ def test_observe_action_adds_the_last_k_executed_actions_newest_first():
     assert one.describe()["observe_action"] is True
     assert diwbench.make(TASK, observe_bead=True).observation_size[STATE_KEY] == (BEAD_POINTS,)
     # the actions, then the bead across the path (observe_bead): one env, one compilation
-    e = diwbench.make(TASK, observe_action=True, action_history=3, observe_bead=True)
+    # (bead_mask_overlap: nothing is printed before the first steps, so no point is masked yet)
+    e = diwbench.make(TASK, observe_action=True, action_history=3, observe_bead=True, bead_mask_overlap=True)
     assert e.observation_size[STATE_KEY] == (6 + BEAD_POINTS,) and e.describe()["action_history"] == 3
-    assert e.describe()["observe_bead"] is True and BEAD_POINTS == 12
+    assert e.describe()["observe_bead"] is True and e.describe()["bead_mask_overlap"] is True and BEAD_POINTS == 12
     st = jax.jit(e.reset_to)(jax.random.PRNGKey(0), 0)
     start = np.asarray(path_planner.action_for(1.0))  # before the first step: the planned speed, offset 0
     np.testing.assert_allclose(np.asarray(st.obs[STATE_KEY][:6]), np.tile(start, 3), atol=1e-6)
@@ -278,6 +279,39 @@ def test_observe_action_adds_the_last_k_executed_actions_newest_first():
         diwbench.make(TASK, observe_action=True, action_history=0)
     with pytest.raises(ValueError, match="observe_bead must be true or false"):
         diwbench.make(TASK, observe_bead=1)
+    with pytest.raises(ValueError, match="bead_mask_overlap .*needs observe_bead=true"):
+        diwbench.make(TASK, bead_mask_overlap=True)
+    with pytest.raises(ValueError, match="bead_mask_overlap must be true or false"):
+        diwbench.make(TASK, observe_bead=True, bead_mask_overlap="yes")
+
+
+def test_bead_mask_overlap_zeroes_the_read_out_where_the_path_returns_beside_its_own_bead():
+    """A hairpin (out along x, back 0.6 mm above), the view's coverage channel all covered:
+    every profile point reads the full +-0.5 mm band; with the mask, the points on the return
+    read 0 (their band holds the outgoing bead) and those on the way out keep the read."""
+    import types
+
+    from diwbench.envs.print_env import PrintEnv
+
+    pts = np.array([[0, 0], [6, 0], [6, 0.6], [0, 0.6]], np.float32)
+    ln = np.linalg.norm(pts[1:] - pts[:-1], axis=1)
+    s1 = np.cumsum(ln).astype(np.float32)
+    z, tot = jnp.zeros((), jnp.float32), jnp.asarray(s1[-1])
+    route = route_lib.Routes(start=jnp.asarray(pts[:-1]), end=jnp.asarray(pts[1:]), is_print=jnp.ones(3, bool),
+                             s0=jnp.asarray(s1 - ln), s1=jnp.asarray(s1), run_end=jnp.full(3, tot),
+                             next_start=jnp.full(3, tot), first_s=z, total=tot, outline_length=tot,
+                             printed_length=tot, target=jnp.zeros((4, 4), jnp.uint8), path=jnp.zeros((4, 4), jnp.uint8))
+    covered = jnp.ones((84, 84), jnp.float32)
+
+    def read(mask, s, xy, heading):
+        fake = types.SimpleNamespace(deposit_view="coverage", bead_width_mm=0.6, bead_mask_overlap=mask)
+        return np.asarray(PrintEnv._bead_profile(fake, covered, route, jnp.asarray(s), jnp.asarray(xy), heading))
+
+    out_plain, out_masked = read(False, 4.0, [4.0, 0.0], 0.0), read(True, 4.0, [4.0, 0.0], 0.0)
+    back_plain, back_masked = read(False, 10.6, [2.0, 0.6], np.pi), read(True, 10.6, [2.0, 0.6], np.pi)
+    assert out_plain.shape == (BEAD_POINTS,) and np.all(out_plain > 1.5) and np.all(back_plain > 1.5)
+    np.testing.assert_array_equal(out_masked, out_plain)
+    assert np.all(back_masked == 0.0)
 
 
 def test_every_task_is_registered_with_brax():

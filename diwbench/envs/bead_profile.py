@@ -8,6 +8,10 @@ within `band_mm` of the path, at the view's pixel spacing, and the samples are s
 On a coverage channel (0/1) that is the bead's width there (mm); on a height channel (height /
 height scale) x height scale, its cross-section (mm^2).
 
+Where the path comes back beside material it laid earlier (a hairpin, a thin wall printed out
+and back) the band holds that material as well, and the read-out is no longer this bead's:
+`overlapped_points` finds those points from the planned path alone.
+
 It reads only the view and the planned path, which a controller on a printer has (the path is
 its plan, the view's third channel shows it): the env's `observe_bead` adds it to the
 observation, `baselines.flow_probe --along path` regresses the flow on it. Our own code, since
@@ -59,3 +63,15 @@ def bead_profile(channel: jax.Array, route, s, nozzle_xy: jax.Array, heading_rad
     if threshold is not None:
         values = (values > threshold).astype(jnp.float32)
     return jnp.sum(values, axis=-1) * (PIXEL_MM * scale)
+
+
+def overlapped_points(route, s, *, band_mm: float = 0.5, bead_width_mm: float) -> jax.Array:
+    """(D,) bool: the `profile_distances_mm` points behind arc s whose band (+-band_mm across
+    the path) may hold material the route laid earlier, i.e. whose clearance to the route
+    printed before them (`route.clearance_to_earlier_print`) is under band_mm + bead_width_mm.
+    The stretch of 2 x that reach just laid leading to each point is not "earlier", so straight
+    runs and turns up to about 120 degrees are not flagged. From the plan only; one env."""
+    reach = float(band_mm) + float(bead_width_mm)
+    behind = jnp.asarray(profile_distances_mm())
+    clearance = jax.vmap(lambda d: route_lib.clearance_to_earlier_print(route, s - d, 2.0 * reach))(behind)
+    return clearance < reach

@@ -146,6 +146,10 @@ class PrintEnv(Env):
         view): its width over the planned bead width (coverage view) or its cross-section over
         the planned one (height view), about 1 where the bead is as planned. It follows the
         bead around turns, where a band fixed behind the nozzle loses it.
+      bead_mask_overlap: with observe_bead, report 0 (no bead read) at the points where the
+        path runs back beside material it laid earlier (a hairpin, a thin wall printed out and
+        back: `bead_profile.overlapped_points`, from the plan), whose read-out holds that
+        material too; a controller then knows the read is not this bead's.
       std_weight: infill only, weight (mm^2 per mm) of the height-std term of the score.
       episode_limit: step limit suggested to training wrappers (`episode_length`).
     """
@@ -173,6 +177,7 @@ class PrintEnv(Env):
         observe_action: bool = False,
         action_history: int = 1,
         observe_bead: bool = False,
+        bead_mask_overlap: bool = False,
         std_weight: float = 100.0,
         episode_limit: int = 1000,
         task_id: str = "",
@@ -208,6 +213,11 @@ class PrintEnv(Env):
         if not isinstance(observe_bead, bool):
             raise ValueError(f"observe_bead must be true or false, got {observe_bead!r}")
         self.observe_bead = observe_bead
+        if not isinstance(bead_mask_overlap, bool):
+            raise ValueError(f"bead_mask_overlap must be true or false, got {bead_mask_overlap!r}")
+        if bead_mask_overlap and not observe_bead:
+            raise ValueError("bead_mask_overlap masks the observe_bead read-out: it needs observe_bead=true")
+        self.bead_mask_overlap = bead_mask_overlap
         self.std_weight = _number("std_weight", std_weight, 0.0, 1e6, "mm^2/mm")
         self.episode_limit = _integer("episode_limit", episode_limit, 1, 1_000_000)
         if slices is None:
@@ -397,11 +407,14 @@ class PrintEnv(Env):
     def _bead_profile(self, channel, route, s, nozzle_xy, heading) -> jax.Array:
         """(BEAD_POINTS,) the observe_bead read-out, about 1 for the planned bead (see __init__)."""
         if self.deposit_view == "coverage":
-            width = bead_profile_lib.bead_profile(channel, route, s, nozzle_xy, heading)
-            return width / self.bead_width_mm
-        planned_mm2 = self.flow_mm3_s / self.planned_speed_mm_s  # planned cross-section
-        area = bead_profile_lib.bead_profile(channel, route, s, nozzle_xy, heading, scale=self.height_scale_mm)
-        return area / planned_mm2
+            read = bead_profile_lib.bead_profile(channel, route, s, nozzle_xy, heading) / self.bead_width_mm
+        else:
+            planned_mm2 = self.flow_mm3_s / self.planned_speed_mm_s  # planned cross-section
+            area = bead_profile_lib.bead_profile(channel, route, s, nozzle_xy, heading, scale=self.height_scale_mm)
+            read = area / planned_mm2
+        if self.bead_mask_overlap:
+            read = jnp.where(bead_profile_lib.overlapped_points(route, s, bead_width_mm=self.bead_width_mm), 0.0, read)
+        return read
 
     def _metrics(self, ps: PrintState, route, deposit, C, T, factor) -> dict[str, jax.Array]:
         out = metrics_lib.average_offset(C, T, route.outline_length, self.pixel_area_mm2)
@@ -424,6 +437,7 @@ class PrintEnv(Env):
             "final_settle_s": self.final_settle_s, "episode_limit": self.episode_limit,
             "deposit_view": self.deposit_view, "observe_action": self.observe_action,
             "action_history": self.action_history, "observe_bead": self.observe_bead,
+            "bead_mask_overlap": self.bead_mask_overlap,
         }
 
 

@@ -195,3 +195,23 @@ def heading_at(route: Routes, s):
     """Print direction (rad) of the segment that continues from arc s."""
     d = direction(route, segment_after(route, s))
     return jnp.arctan2(d[1], d[0])
+
+
+def clearance_to_earlier_print(route: Routes, s, margin_mm: float):
+    """Distance (mm) from the point at arc s to the route printed before arc s - margin_mm (the
+    print segments up to there; travel lays nothing); a large number (1e6) where none was.
+
+    Where it is small the path comes back beside (or across) material it laid earlier: a hairpin,
+    a wall printed next to its own return. `margin_mm` leaves out the stretch just laid that
+    leads to s (on a straight line its nearest earlier point is margin_mm away)."""
+    cut = s - margin_mm
+    p, _ = point_at(route, s)
+    ln = route.s1 - route.s0  # (S,)
+    # each segment cut off at arc `cut`: [start, start + t_max (end - start)] with t_max in [0, 1]
+    t_max = jnp.clip((cut - route.s0) / jnp.maximum(ln, 1e-9), 0.0, 1.0)
+    d = route.end - route.start  # (S, 2)
+    t = jnp.sum((p - route.start) * d, axis=-1) / jnp.maximum(jnp.sum(d * d, axis=-1), 1e-12)
+    nearest = route.start + jnp.clip(t, 0.0, t_max)[:, None] * d
+    dist = jnp.sqrt(jnp.sum((nearest - p) ** 2, axis=-1))
+    before = route.is_print & (route.s0 < cut)
+    return jnp.min(jnp.where(before, dist, 1e6))
