@@ -9,7 +9,9 @@ baselines.compare`): each POLICY string gives a batched policy_fn(obs, key) -> a
     width-integral-path[:GAIN]    the integral form reading the width across the path (the env's
                                   observe_bead profile) instead of view columns
     flow-estimate[:GAIN]          the speed set by the flow factor estimated from the bead's
-                                  cross-section and the speeds that laid it (baselines.flow_estimate)
+                                  cross-section and the speeds that laid it (baselines.flow_estimate;
+                                  with --env bead_mask_overlap=true it skips the points that read two
+                                  beads and prints at its centre speed where none is left)
     DIR | BUNDLE                  a run directory of `python -m baselines.brax_ppo`, or its
                                   exported policy file (`brax_ppo export`, baselines.policy_bundle)
 """
@@ -111,8 +113,10 @@ def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
         from baselines import flow_estimate
 
         gain = _gain(text, flow_estimate.DEFAULT_GAIN)
-        return flow_estimate.make_policy(env, gain), {"policy": "flow-estimate", "gain": gain,
-                                                      "centre_factor": flow_estimate.DEFAULT_CENTRE_FACTOR}
+        rec = flow_estimate.centre_record(env, gain)
+        return flow_estimate.from_record(rec), {"policy": "flow-estimate", "gain": gain,
+                                                "centre_factor": flow_estimate.DEFAULT_CENTRE_FACTOR,
+                                                "fallback": rec["fallback"]}
     if is_checkpoint(text):
         import jax
 

@@ -12,7 +12,8 @@ read-out `observe_bead` gives,
     f_i  = r_i * v_i / v_planned                 (the flow factor where point i was laid)
     f    = mean of f_i over the points that show a bead (r_i >= min_seen)
     v    = v_centre * clip(f, 1 / max_factor, max_factor) ** gain        (mm/s)
-           (the last speed held where no point shows a bead: the start, a gap)
+           (where no point shows a bead, the fallback: the last speed held (a gap, the start),
+           or, in an env made with bead_mask_overlap, v_centre)
 
 v_centre is `centre_factor` x the calibrated planner speed (default 1). Gain 1 sets the speed in
 proportion to the estimated flow, so the cross-section laid is the planned one where the
@@ -20,6 +21,12 @@ estimate is right; it follows the flow with the delay of the beads it reads (1 t
 0.3 to 0.9 mm), which the flow oracle's delayed runs show costs little (docs/results.md,
 session 14). It reads only what a printer's controller has: the camera's view, the path it
 planned and the speeds it sent.
+
+Where the path runs back beside its own earlier bead (a hairpin, a thin wall printed out and
+back) the read-out holds both beads and the estimate runs high; an env made with
+`bead_mask_overlap=True` reports those points as showing no bead, and the law then prints at
+v_centre there instead of holding the last speed, since such stretches run for millimetres and
+the speed held is whatever the last estimate said (docs/results.md, session 19).
 
 No library offers a controller of our observation; it is a few lines of JAX on the state.
 """
@@ -45,6 +52,8 @@ NEAR_POINTS = 6  # profile points read: 0.31 to 0.94 mm behind the nozzle, laid 
 HISTORY = 6  # executed actions the env must observe: enough for every profile point (`laying_steps`)
 ENV_OVERRIDES = {"observe_action": True, "action_history": HISTORY, "observe_bead": True, "deposit_view": "height"}
 """What the law needs of its env (`diwbench.make` overrides; the tools add them themselves)."""
+FALLBACKS = ("hold", "centre")
+"""The speed where no profile point shows a bead: the last one held, or the centre speed."""
 
 
 def laying_steps(history: int = HISTORY) -> np.ndarray:
@@ -75,12 +84,15 @@ def estimated_flow(state, planned_speed_mm_s: float, history: int = HISTORY, nea
 
 def estimate_policy(centre_speed_mm_s: float, planned_speed_mm_s: float, gain: float = DEFAULT_GAIN,
                     near: int = NEAR_POINTS, history: int = HISTORY, min_seen: float = 0.5,
-                    max_factor: float = 2.0) -> Callable:
+                    max_factor: float = 2.0, fallback: str = "hold") -> Callable:
     """policy_fn(obs, key) -> (..., 2) actions of the law (module doc), offset 0.
 
     obs["state"]: (..., 2 history + 12) from an env made with `ENV_OVERRIDES` (history 6);
     planned_speed_mm_s: the env's `planned_speed_mm_s`, which its bead read-out is relative to;
-    centre_speed_mm_s: the speed at the estimated factor 1."""
+    centre_speed_mm_s: the speed at the estimated factor 1; fallback: one of `FALLBACKS`, the
+    speed where no point shows a bead."""
+    if fallback not in FALLBACKS:
+        raise ValueError(f"fallback must be one of {list(FALLBACKS)}, got {fallback!r}")
     centre = checked_number("centre_speed_mm_s", centre_speed_mm_s, MIN_SPEED_MM_S, MAX_SPEED_MM_S)
     planned = checked_number("planned_speed_mm_s", planned_speed_mm_s, MIN_SPEED_MM_S, MAX_SPEED_MM_S)
     gain = checked_number("gain", gain, 0.0, 4.0)
@@ -96,7 +108,7 @@ def estimate_policy(centre_speed_mm_s: float, planned_speed_mm_s: float, gain: f
                              f"observe_action=True, action_history={history}, observe_bead=True, deposit_view='height'")
         f, seen = estimated_flow(state, planned, history, near, min_seen)
         v = centre * jnp.clip(f, 1.0 / max_factor, max_factor) ** gain
-        v = jnp.where(seen, v, action_speed(state[..., 0]))
+        v = jnp.where(seen, v, action_speed(state[..., 0]) if fallback == "hold" else centre)
         a0 = speed_action(jnp.clip(v, MIN_SPEED_MM_S, MAX_SPEED_MM_S))
         return jnp.stack([a0, jnp.zeros_like(a0)], axis=-1).astype(jnp.float32)
 
@@ -107,7 +119,9 @@ def centre_record(env, gain: float = DEFAULT_GAIN, centre_factor: float = DEFAUL
                   calibration_file=None) -> dict:
     """The law for an outline env made with `ENV_OVERRIDES`, centred on `centre_factor` x its
     calibrated planner speed, as a JSON record (a PPO run's config.json `action_center_law`)
-    that `from_record` turns into the law without the env; ValueError naming what the env lacks."""
+    that `from_record` turns into the law without the env; ValueError naming what the env lacks.
+    Its fallback is "centre" if the env masks overlapped bead points (`bead_mask_overlap`),
+    else "hold"."""
     from baselines import calibration
 
     if getattr(env, "task", None) != "outline":
@@ -119,7 +133,7 @@ def centre_record(env, gain: float = DEFAULT_GAIN, centre_factor: float = DEFAUL
     centre = checked_number("centre_factor", centre_factor, 0.5, 1.5) * calibration.speed_for(env, calibration_file)
     rec = {"law": "flow_estimate", "centre_speed_mm_s": float(centre),
            "planned_speed_mm_s": float(env.planned_speed_mm_s), "gain": float(gain), "near": NEAR_POINTS,
-           "history": HISTORY}
+           "history": HISTORY, "fallback": "centre" if getattr(env, "bead_mask_overlap", False) else "hold"}
     from_record(rec)  # checks the numbers
     return rec
 
@@ -131,7 +145,7 @@ def from_record(rec: dict) -> Callable:
         raise ValueError(f"not a flow-estimate law record (law: 'flow_estimate'): {rec!r}")
     try:
         return estimate_policy(rec["centre_speed_mm_s"], rec["planned_speed_mm_s"], rec["gain"], rec["near"],
-                               rec["history"])
+                               rec["history"], fallback=rec.get("fallback", "hold"))  # (records before session 19: hold)
     except KeyError as err:
         raise ValueError(f"flow-estimate law record: missing field {err}") from None
 

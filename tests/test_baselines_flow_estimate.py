@@ -65,6 +65,29 @@ def test_law_speeds_up_with_the_flow_and_holds_without_a_bead():
     assert _speed(law({"state": _state(speeds, np.zeros(12))})) == pytest.approx(1.2, rel=1e-4)  # held
     half = flow_estimate.estimate_policy(1.35, 1.0, gain=0.5)
     assert _speed(half({"state": _state(speeds, 1.21 / laid)})) == pytest.approx(1.35 * 1.1, rel=1e-4)
+    # fallback "centre" (the masked env's): the centre speed where no point shows a bead
+    centred = flow_estimate.estimate_policy(1.35, 1.0, fallback="centre")
+    assert _speed(centred({"state": _state(speeds, np.zeros(12))})) == pytest.approx(1.35, rel=1e-4)
+    assert _speed(centred({"state": _state(speeds, 1.2 / laid)})) == pytest.approx(1.35 * 1.2, rel=1e-4)
+
+
+def test_the_record_takes_its_fallback_from_the_envs_mask(monkeypatch):
+    from baselines import calibration
+
+    monkeypatch.setattr(calibration, "speed_for", lambda env, path=None: 1.2)
+    plain = types.SimpleNamespace(task="outline", planned_speed_mm_s=1.0, **flow_estimate.ENV_OVERRIDES)
+    masked = types.SimpleNamespace(task="outline", planned_speed_mm_s=1.0, bead_mask_overlap=True,
+                                   **flow_estimate.ENV_OVERRIDES)
+    assert flow_estimate.centre_record(plain)["fallback"] == "hold"
+    rec = flow_estimate.centre_record(masked)
+    assert rec["fallback"] == "centre" and rec["centre_speed_mm_s"] == pytest.approx(1.2)
+    law = flow_estimate.from_record(rec)
+    assert _speed(law({"state": _state(np.full(H, 0.7), np.zeros(12))})) == pytest.approx(1.2, rel=1e-4)
+    old = {k: v for k, v in rec.items() if k != "fallback"}  # a record written before the field: hold
+    assert _speed(flow_estimate.from_record(old)({"state": _state(np.full(H, 0.7), np.zeros(12))})) == \
+        pytest.approx(0.7, rel=1e-4)
+    with pytest.raises(ValueError, match="fallback must be one of"):
+        flow_estimate.from_record({**rec, "fallback": "stop"})
 
 
 def test_bad_input_names_what_is_missing():
