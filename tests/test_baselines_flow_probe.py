@@ -3,6 +3,7 @@
 import json
 import types
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ import pytest
 from baselines import flow_probe
 from diwbench.envs.bead_profile import profile_distances_mm
 from diwbench.envs.observation import PIXELS_KEY, VIEW_MM, VIEW_PIXELS, view_offsets_mm
+from tests.route_helpers import polyline_route
 
 
 def _ar1(rng, n, t, phi):
@@ -154,15 +156,7 @@ def test_cli_probes_a_tiny_task_and_names_bad_tasks(tmp_path, capsys):
 
 def _l_route():
     """One route (B = 1): (0, 0) -> (2, 0) -> (2, 2), mm."""
-    from diwbench.envs.route import Routes
-
-    start = jnp.array([[[0.0, 0.0], [2.0, 0.0]]])
-    end = jnp.array([[[2.0, 0.0], [2.0, 2.0]]])
-    z, one = jnp.zeros((1,)), jnp.ones((1, 2), bool)
-    return Routes(start=start, end=end, is_print=one, s0=jnp.array([[0.0, 2.0]]), s1=jnp.array([[2.0, 4.0]]),
-                  run_end=jnp.full((1, 2), 4.0), next_start=jnp.full((1, 2), 4.0), first_s=z,
-                  total=z + 4.0, outline_length=z + 4.0, printed_length=z + 4.0,
-                  target=jnp.zeros((1, 4, 4), jnp.uint8), path=jnp.zeros((1, 4, 4), jnp.uint8))
+    return jax.tree_util.tree_map(lambda x: x[None], polyline_route([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]]))
 
 
 def test_path_profile_follows_the_bead_around_a_corner_that_the_columns_lose():

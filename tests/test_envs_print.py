@@ -17,6 +17,7 @@ from diwbench.envs.observation import PIXELS_KEY, mask_bounds
 from diwbench.envs.print_env import BEAD_POINTS
 from diwbench.envs.wrappers import wrap_for_training
 from diwbench.evaluate import print_slices
+from tests.route_helpers import polyline_route
 
 TASK = "Outline-Tiny-Noisy-v0"
 
@@ -293,14 +294,7 @@ def test_bead_mask_overlap_zeroes_the_read_out_where_the_path_returns_beside_its
 
     from diwbench.envs.print_env import PrintEnv
 
-    pts = np.array([[0, 0], [6, 0], [6, 0.6], [0, 0.6]], np.float32)
-    ln = np.linalg.norm(pts[1:] - pts[:-1], axis=1)
-    s1 = np.cumsum(ln).astype(np.float32)
-    z, tot = jnp.zeros((), jnp.float32), jnp.asarray(s1[-1])
-    route = route_lib.Routes(start=jnp.asarray(pts[:-1]), end=jnp.asarray(pts[1:]), is_print=jnp.ones(3, bool),
-                             s0=jnp.asarray(s1 - ln), s1=jnp.asarray(s1), run_end=jnp.full(3, tot),
-                             next_start=jnp.full(3, tot), first_s=z, total=tot, outline_length=tot,
-                             printed_length=tot, target=jnp.zeros((4, 4), jnp.uint8), path=jnp.zeros((4, 4), jnp.uint8))
+    route = polyline_route([[0, 0], [6, 0], [6, 0.6], [0, 0.6]])
     covered = jnp.ones((84, 84), jnp.float32)
 
     def read(mask, s, xy, heading):

@@ -6,6 +6,7 @@ import pytest
 
 from diwbench.data import SliceConfig, build_slice, procedural_spec, stack_slices
 from diwbench.envs import route as route_lib
+from tests.route_helpers import polyline_route
 
 CFG = SliceConfig(bed_size_mm=18.0, resolution=256)
 
@@ -68,32 +69,17 @@ def test_unknown_task_is_rejected():
         route_lib.build_routes(_batch("square:6"), "spiral")
 
 
-def _polyline_route(points, is_print):
-    """One route (no B axis) through `points` (mm), segment i printed if is_print[i]."""
-    pts = np.asarray(points, np.float32)
-    a, e = pts[:-1], pts[1:]
-    ln = np.linalg.norm(e - a, axis=1)
-    s1 = np.cumsum(ln).astype(np.float32)
-    s0 = (s1 - ln).astype(np.float32)
-    total = jnp.asarray(s1[-1])
-    z = jnp.zeros((), jnp.float32)
-    return route_lib.Routes(start=jnp.asarray(a), end=jnp.asarray(e), is_print=jnp.asarray(is_print),
-                            s0=jnp.asarray(s0), s1=jnp.asarray(s1), run_end=jnp.full(len(a), total),
-                            next_start=jnp.full(len(a), total), first_s=z, total=total, outline_length=total,
-                            printed_length=total, target=jnp.zeros((4, 4), jnp.uint8), path=jnp.zeros((4, 4), jnp.uint8))
-
-
 def test_clearance_to_earlier_print_finds_a_hairpins_return_and_ignores_the_stretch_just_laid():
     # out along x for 5 mm, a 0.6 mm step up, back along y = 0.6
-    hairpin = _polyline_route([[0, 0], [5, 0], [5, 0.6], [0, 0.6]], [True, True, True])
+    hairpin = polyline_route([[0, 0], [5, 0], [5, 0.6], [0, 0.6]], [True, True, True])
     c = lambda r, s, m=2.0: float(route_lib.clearance_to_earlier_print(r, jnp.asarray(s), m))
     assert c(hairpin, 4.0) == pytest.approx(2.0, abs=1e-5)  # straight: the point margin_mm back
     assert c(hairpin, 9.6) == pytest.approx(0.6, abs=1e-5)  # on the return at x = 1: the outgoing line
     assert c(hairpin, 1.0) == 1e6  # nothing printed before s - margin
     # travel lays nothing: the same return, reached by a travel move instead of printing the step
-    travel = _polyline_route([[0, 0], [5, 0], [5, 0.6], [0, 0.6]], [False, True, True])
+    travel = polyline_route([[0, 0], [5, 0], [5, 0.6], [0, 0.6]], [False, True, True])
     assert c(travel, 9.6) == pytest.approx(2.0, abs=1e-5)  # only the return's own stretch, margin_mm back
-    ring = _polyline_route([[0, 0], [4, 0], [4, 4], [0, 4], [0, 0]], [True] * 4)
+    ring = polyline_route([[0, 0], [4, 0], [4, 4], [0, 4], [0, 0]], [True] * 4)
     assert c(ring, 4.5) > 1.4  # 0.5 mm past a right-angle corner: the first leg is out of reach
     assert c(ring, 15.5, 2.0) == pytest.approx(0.5, abs=1e-5)  # closing the ring, beside its start
 
@@ -101,11 +87,11 @@ def test_clearance_to_earlier_print_finds_a_hairpins_return_and_ignores_the_stre
 def test_overlapped_profile_points_flag_the_return_of_a_hairpin_only():
     from diwbench.envs.bead_profile import overlapped_points, profile_distances_mm
 
-    hairpin = _polyline_route([[0, 0], [6, 0], [6, 0.6], [0, 0.6]], [True, True, True])
+    hairpin = polyline_route([[0, 0], [6, 0], [6, 0.6], [0, 0.6]], [True, True, True])
     d = profile_distances_mm()
     on_return = np.asarray(overlapped_points(hairpin, jnp.asarray(10.6), bead_width_mm=0.6))  # at x = 2
     outgoing = np.asarray(overlapped_points(hairpin, jnp.asarray(4.0), bead_width_mm=0.6))
     assert on_return.shape == outgoing.shape == d.shape and on_return.dtype == bool
     assert on_return.all() and not outgoing.any()
-    wide = _polyline_route([[0, 0], [6, 0], [6, 3.0], [0, 3.0]], [True, True, True])  # 3 mm apart: out of reach
+    wide = polyline_route([[0, 0], [6, 0], [6, 3.0], [0, 3.0]], [True, True, True])  # 3 mm apart: out of reach
     assert not np.asarray(overlapped_points(wide, jnp.asarray(13.0), bead_width_mm=0.6)).any()
