@@ -94,7 +94,7 @@ def print_slices(
     "coverage_frames" (N, T, R, R) bool and "view_frames" (N, T, 84, 84, 3) float16 (for
     videos; host memory grows with T); with `per_step(state) -> (N, ...) array`, a function of
     the batched env state after each step (traced in the loop, so only what it returns is kept),
-    "per_step" (N, T, ...). `on_chunk(steps, max_steps, n_done)` reports progress.
+    "per_step" (N, T, ...) (a pytree of such arrays if it returns one). `on_chunk(steps, max_steps, n_done)` reports progress.
     """
     idx = np.asarray(slice_indices, np.int32).reshape(-1)
     if idx.size == 0:
@@ -119,7 +119,7 @@ def print_slices(
         k, kc = jax.random.split(k)
         state, (pos, done, rew, speed, factor, frames, extra) = run_chunk(state, kc)
         if per_step is not None:
-            extras.append(np.asarray(extra).swapaxes(0, 1))
+            extras.append(jax.tree_util.tree_map(lambda a: np.asarray(a).swapaxes(0, 1), extra))
         if record:
             cover.append(np.asarray(frames[0]).swapaxes(0, 1))
             views.append(np.asarray(frames[1]).swapaxes(0, 1))
@@ -154,7 +154,7 @@ def print_slices(
         out["coverage_frames"] = np.concatenate(cover, axis=1)
         out["view_frames"] = np.concatenate(views, axis=1)
     if per_step is not None:
-        out["per_step"] = np.concatenate(extras, axis=1)
+        out["per_step"] = jax.tree_util.tree_map(lambda *parts: np.concatenate(parts, axis=1), *extras)
     if keep_deposit:
         out["deposit"] = np.asarray(jax.vmap(env.sim.deposit)(state.pipeline_state.sim))
         out["target"] = np.asarray(env.routes.target[jnp.asarray(idx)])

@@ -3,6 +3,7 @@
     diwbench run --task Outline-v0 --policy baseline --slice 3 --png out/run.png --json
     diwbench run --task Outline-Noisy-v0 --policy constant:1.2,0.05 --slice 0 --video out/run.mp4
     diwbench run --task Outline-Noisy-v0 --policy runs/ppo/ --slice 0     # a PPO checkpoint
+    diwbench run --task Outline-Tiny-Noisy-v0 --slice 0 --log logs/print.mcap   # log it (MCAP), see diwbench replay
 
 POLICY: `baseline` (the calibrated path planner), `constant:SPEED_MM_S,OFFSET_MM`,
 `width-feedback[:GAIN]`, `width-integral[:GAIN]` (baselines.width_feedback), or a checkpoint directory of
@@ -28,6 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-steps", type=int, default=None, help="step limit (default: the task's episode_limit)")
     parser.add_argument("--png", metavar="OUT", help="write target / deposit / under (blue) and over (red) here")
     parser.add_argument("--video", metavar="OUT", help="write a video of the print (.mp4 or .gif)")
+    parser.add_argument("--log", metavar="OUT.mcap",
+                        help="write the print as a print log (MCAP: every step's command, nozzle, flow and view; "
+                             "docs/log_format.md)")
     parser.add_argument("--json", nargs="?", const="-", metavar="FILE",
                         help="write the metrics as JSON to FILE (no FILE: to stdout)")
 
@@ -57,9 +61,15 @@ def run(args: argparse.Namespace) -> int:
     if args.video and not args.video.endswith((".mp4", ".gif")):
         console.print(f"[red]diwbench run: --video {args.video}: expected a .mp4 or .gif file name[/red]")
         return 2
+    if args.log and not args.log.endswith(".mcap"):
+        console.print(f"[red]diwbench run: --log {args.log}: expected a .mcap file name[/red]")
+        return 2
+    per_step = None
+    if args.log:
+        from diwbench.recording.simulated import log_fields as per_step
     with progress_bar(console, limit, 1) as on_chunk:
         res = print_slices(env, policy, [args.slice], key, max_steps=limit, keep_deposit=True, record=bool(args.video),
-                           on_chunk=on_chunk)
+                           on_chunk=on_chunk, per_step=per_step)
     summary = {
         "task": args.task, "slice": args.slice, "slice_name": env.slices.names[args.slice] if env.slices.names else "",
         "split": env.split, "seed": args.seed, **policy_info,
@@ -84,6 +94,12 @@ def run(args: argparse.Namespace) -> int:
             console.print(f"[red]diwbench run: --video: {err}[/red]")
             return 2
         summary["video"] = args.video
+    if args.log:
+        from diwbench.recording.simulated import write_simulated_log
+
+        summary["log_steps"] = write_simulated_log(args.log, env, res, 0, task=args.task, seed=args.seed,
+                                                   policy=args.policy, env_overrides=overrides)
+        summary["log"] = args.log
     if args.json and args.json != "-":
         write_json(args.json, summary)
     if args.json == "-":
