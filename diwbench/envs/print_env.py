@@ -310,23 +310,16 @@ class PrintEnv(Env):
         offset = MAX_OFFSET_MM * action[1]
         finished = state.done > 0.5
 
-        i_now = route_lib.segment_after(route, ps.s)
-        run_end = route.run_end[i_now]
-        s_new = jnp.minimum(ps.s + STEP_MM, run_end)
-        xy, d = route_lib.point_at(route, s_new)
-        normal = jnp.array([-d[1], d[0]])
-        target = jnp.concatenate([xy + offset * normal, jnp.array([cfg.print_height_mm])])
-        run_done = s_new >= run_end - 1e-5
-        path_done = s_new >= route.total - 1e-5
+        adv = route_lib.advance(route, ps.s, STEP_MM, offset)
+        target = jnp.concatenate([adv.xy, jnp.array([cfg.print_height_mm])])
+        run_done, path_done, s_next, next_xy = adv.run_done, adv.path_done, adv.s_next, adv.next_xy
 
         noise_state, factor = self.noise_params.step(ps.noise, STEP_MM)
         flow = jnp.where(finished, 0.0, self.flow_mm3_s * factor)
         exit_speed = jnp.where(run_done, 0.0, speed)
         # A finished env holds still: a zero-length move of no duration.
         target = jnp.where(finished, ps.sim.nozzle_pos, target)
-        # Then travel to the next run, or settle at the end of the path, or nothing.
-        s_next = jnp.where(run_done & ~path_done, route.next_start[i_now], s_new)
-        next_xy, _ = route_lib.point_at(route, s_next)
+        # Then travel to the next run (to next_xy), or settle at the end of the path, or nothing.
         settle = jnp.where(path_done & ~finished, self.final_settle_s, 0.0)
         travel = run_done & ~path_done & ~finished
         sim_state = self._advance(ps.sim, target, speed, exit_speed, flow, next_xy, travel,

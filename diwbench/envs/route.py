@@ -14,6 +14,8 @@ consecutive print segments; runs are joined by exactly one travel segment.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -215,3 +217,34 @@ def clearance_to_earlier_print(route: Routes, s, margin_mm: float):
     dist = jnp.sqrt(jnp.sum((nearest - p) ** 2, axis=-1))
     before = route.is_print & (route.s0 < cut)
     return jnp.min(jnp.where(before, dist, 1e6))
+
+
+class Advance(NamedTuple):
+    """One control step along a route (`advance`): where the nozzle goes, and what follows.
+
+    xy: (2,) mm, the step's end point moved `offset_mm` to the left of the path. s_new: arc at
+    the step's end (a step stops at its run's end). run_done, path_done: bool, the step ended its
+    run / the whole route. s_next: arc the next step starts from (the next run's start after a
+    run ends, else s_new); next_xy: (2,) mm, the point there (where a travel move goes)."""
+
+    xy: jax.Array
+    s_new: jax.Array
+    run_done: jax.Array
+    path_done: jax.Array
+    s_next: jax.Array
+    next_xy: jax.Array
+
+
+def advance(route: Routes, s, step_mm: float, offset_mm) -> Advance:
+    """One control step of `step_mm` along the route from arc s with a sideways offset (mm):
+    the kinematics of the env's step, shared with the printer driver (`diwbench.printer`)."""
+    i_now = segment_after(route, s)
+    run_end = route.run_end[i_now]
+    s_new = jnp.minimum(s + step_mm, run_end)
+    xy, d = point_at(route, s_new)
+    normal = jnp.array([-d[1], d[0]])
+    run_done = s_new >= run_end - 1e-5
+    path_done = s_new >= route.total - 1e-5
+    s_next = jnp.where(run_done & ~path_done, route.next_start[i_now], s_new)
+    next_xy, _ = point_at(route, s_next)
+    return Advance(xy + offset_mm * normal, s_new, run_done, path_done, s_next, next_xy)
