@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "tasks": ("diwbench.cli.tasks", "list the registered tasks (ids for diwbench.make)"),
     "run": ("diwbench.cli.run", "print one slice of a task with a policy and report its metrics"),
     "calibrate": ("diwbench.cli.calibrate", "calibrate the path-planner baseline's speed for a task"),
+    "print": ("diwbench.cli.print_cmd", "print a task's slice on a printer over its serial port (or fake://) and log it"),
     "log": ("diwbench.cli.log", "show what a print log (MCAP) holds, also one cut short"),
     "replay": ("diwbench.cli.replay", "replay a print log's commands in the simulator and show where they differ"),
 }

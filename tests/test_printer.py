@@ -1,0 +1,239 @@
+"""diwbench.printer: G-code framing and replies, the serial driver against the stand-in firmware
+(resends, timeouts, halts), printer profiles, and a print session that logs what it sent."""
+
+import json
+
+import numpy as np
+import pytest
+
+from diwbench.printer import PrinterDriver, PrinterError, PrinterProfile, PrinterTimeout, load_profile
+from diwbench.printer import gcode
+from diwbench.printer.fake import FakeMarlin
+
+
+# G-code -------------------------------------------------------------------------------------
+
+def test_checksum_is_the_xor_of_the_line():
+    assert gcode.checksum("N1 G28") == ord("N") ^ ord("1") ^ ord(" ") ^ ord("G") ^ ord("2") ^ ord("8") == 18
+    assert gcode.numbered(1, "G28") == "N1 G28*18"
+    assert gcode.parse_numbered("N1 G28*18") == (1, "G28")
+    with pytest.raises(ValueError, match="checksum mismatch"):
+        gcode.parse_numbered("N1 G29*18")
+
+
+@pytest.mark.parametrize("command", ["", "G1 X1\nG1 X2", "G1 X1 ; comment", "G1*3"])
+def test_bad_commands_are_refused(command):
+    with pytest.raises(ValueError, match="one non-empty line"):
+        gcode.numbered(3, command)
+
+
+def test_move_sends_the_feed_in_mm_per_min():
+    assert gcode.move(1.23456, -2, 0.254, 1.5) == "G1 X1.235 Y-2.000 Z0.254 F90.00"
+    with pytest.raises(ValueError, match="feed must be a positive number"):
+        gcode.move(0, 0, 0, 0.0)
+    with pytest.raises(ValueError, match="G1 Y must be finite"):
+        gcode.move(0, float("nan"), 0, 1.0)
+
+
+@pytest.mark.parametrize("text, kind, extra", [
+    ("ok", "ok", None), ("ok N12 P15 B3", "ok", None), ("Resend: 7", "resend", 7), ("rs N7", "resend", 7),
+    ("echo:busy: processing", "busy", None), ("Error:Printer halted. kill() called!", "error", None),
+    ("start", "start", None), ("X:1.00 Y:2.50 Z:0.25 E:0.00 Count X:0 Y:0 Z:0", "position", (1.0, 2.5, 0.25)),
+    ("echo:Unknown command", "other", None),
+])
+def test_replies_are_read(text, kind, extra):
+    r = gcode.parse_reply(text)
+    assert r.kind == kind
+    if kind == "resend":
+        assert r.line == extra
+    if kind == "position":
+        assert r.position == extra
+
+
+# the driver ---------------------------------------------------------------------------------
+
+def test_driver_numbers_lines_and_reads_the_position():
+    lines = []
+    fake = FakeMarlin()
+    driver = PrinterDriver(fake, on_line=lambda d, t: lines.append((d, t)))
+    driver.reset_line_numbers()
+    driver.move_to((10.0, 20.0, 0.3), feed_mm_s=2.0)
+    assert driver.position() == (10.0, 20.0, 0.3)
+    assert fake.moves[-1].feed_mm_s == pytest.approx(2.0)
+    sent = [t for d, t in lines if d == ">"]
+    assert sent[0].startswith("N0 M110 N0*") and sent[1].startswith("N1 G1 X10.000") and sent[2].startswith("N2 M114*")
+
+
+def test_a_damaged_line_is_sent_again_and_runs_once():
+    fake = FakeMarlin(corrupt_lines=(2,))
+    driver = PrinterDriver(fake)
+    driver.reset_line_numbers()
+    for x in (1.0, 2.0, 3.0):
+        driver.move_to((x, 0.0, 0.2), 1.0)
+    assert fake.resends == 1 and driver.resends == 1
+    assert [m.x for m in fake.moves] == [1.0, 2.0, 3.0]  # line 2 ran once, after its resend
+
+
+def test_a_silent_printer_times_out_naming_the_command():
+    now = [0.0]
+
+    def clock():
+        now[0] += 0.5
+        return now[0]
+
+    fake = FakeMarlin(silent_after=1)
+    driver = PrinterDriver(fake, reply_timeout_s=3.0, clock=clock)
+    driver.reset_line_numbers()
+    driver.send("G28")
+    with pytest.raises(PrinterTimeout, match=r"within 3 s to .G1 X1.000 Y0.000 Z0.000 F60.00. \(line 2\)"):
+        driver.move_to((1, 0, 0), 1.0)
+
+
+def test_a_halted_printer_raises_with_its_message():
+    driver = PrinterDriver(FakeMarlin(halt_after=0))
+    driver.reset_line_numbers()
+    with pytest.raises(PrinterError, match="failed 'G28' .*Printer halted"):
+        driver.send("G28")
+
+
+def test_a_link_that_keeps_failing_gives_up():
+    fake = FakeMarlin(corrupt_lines=(1,))
+    fake._receive_orig = fake._receive
+
+    def always_corrupt(line):  # every copy of line 1 arrives damaged
+        fake.corrupt_lines.add(1)
+        fake._receive_orig(line)
+
+    fake._receive = always_corrupt
+    driver = PrinterDriver(fake, max_resends=3)
+    driver.reset_line_numbers()
+    with pytest.raises(PrinterError, match="again 4 times; the serial link is failing"):
+        driver.send("G28")
+
+
+def test_open_reports_a_missing_port():
+    with pytest.raises(PrinterError, match="cannot open the printer's port '/dev/no-such-tty'"):
+        PrinterDriver.open("/dev/no-such-tty")
+
+
+# profiles -----------------------------------------------------------------------------------
+
+def test_profile_from_toml_and_its_frame(tmp_path):
+    f = tmp_path / "printer.toml"
+    f.write_text('port = "fake://"\nbed_origin_mm = [50.0, 60.0, 1.5]\nz_offset_mm = 0.05\n'
+                 'start_gcode = ["G21", "G90"]\n')
+    p = load_profile(f)
+    assert p.name == "printer.toml" and p.start_gcode == ("G21", "G90")
+    assert p.to_printer((1.0, 2.0, 0.25)) == pytest.approx((51.0, 62.0, 1.8))
+    assert load_profile(f, port="/dev/ttyACM0").port == "/dev/ttyACM0"
+
+
+@pytest.mark.parametrize("text, message", [
+    ("bed_origin = [0, 0, 0]\n", "unknown keys ['bed_origin']"),
+    ("bed_origin_mm = [0, 0]\n", "bed_origin_mm must be 3 finite numbers"),
+    ("travel_feed_mm_s = -1\n", "travel_feed_mm_s must be a positive number"),
+    ("start_gcode = \"G28\"\n", "start_gcode must be a list of G-code lines"),
+    ("port = \n", "not valid TOML"),
+])
+def test_bad_profiles_name_the_file_and_key(tmp_path, text, message):
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    with pytest.raises(ValueError) as err:
+        load_profile(f)
+    assert message in str(err.value) and str(f) in str(err.value)
+
+
+# a print session ----------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def tiny_env():
+    import diwbench
+
+    return diwbench.make("Infill-Tiny-v0")  # two runs: a travel between them
+
+
+def test_a_session_prints_the_route_and_logs_it(tiny_env, tmp_path):
+    from diwbench.cli.print_cmd import open_loop_actions
+    from diwbench.printer.session import print_slice
+    from diwbench.recording import read_print_log
+
+    actions, info = open_loop_actions("baseline", tiny_env)
+    profile = PrinterProfile(bed_origin_mm=(50.0, 60.0, 0.0))
+    driver = PrinterDriver.open("fake://")
+    res = print_slice(driver, profile, tiny_env, 0, actions, log_path=str(tmp_path / "p.mcap"), policy_name="baseline")
+    fake = driver.transport
+    printing = [m for m in fake.moves if m.dispensing]
+    assert res["finished"] and len(printing) == res["steps"]  # one G1 per control step, with ink
+    assert all(abs(m.feed_mm_s - info["speed_mm_s"]) < 1e-3 for m in printing)  # F has 0.01 mm/min steps
+    z = tiny_env.sim.config.print_height_mm
+    assert all(abs(m.z - z) < 1e-3 for m in printing)  # printing at the print height ...
+    assert all(m.z > z + 0.5 for m in fake.moves if not m.dispensing and abs(m.x - fake.moves[-1].x) > 1.0
+               and m is not fake.moves[0])  # ... travel lifted
+    xy = np.array([(m.x - 50.0, m.y - 60.0) for m in printing])
+    bed = tiny_env.sim.config.bed_size_mm
+    assert xy.min() > 0 and xy.max() < bed
+    assert not fake.dispensing and fake.commands.count(profile.dispense_on) == 2  # two runs, the dispenser off at the end
+    log = read_print_log(tmp_path / "p.mcap")
+    assert log.source == "printer" and log.complete and log.steps == res["steps"] and log.summary["finished"]
+    # the log holds the moves in the bed frame (the first run's steps: where each move went)
+    np.testing.assert_allclose(log.nozzle_mm[:5, :2], xy[:5], atol=2e-3)
+    assert np.isnan(log.flow_factor).all() and log.views is None
+    assert log.metadata["profile"]["bed_origin_mm"] == [50.0, 60.0, 0.0]
+
+
+def test_the_printer_log_replays_in_the_simulator(tiny_env, tmp_path):
+    """The session's kinematics are the env's: the replay's nozzle follows the log's."""
+    from diwbench.cli.print_cmd import open_loop_actions
+    from diwbench.printer.session import print_slice
+    from diwbench.recording import read_print_log
+    from diwbench.recording.replay import replay_log
+
+    actions, _ = open_loop_actions("constant:0.8,0.1", tiny_env)
+    print_slice(PrinterDriver.open("fake://"), PrinterProfile(), tiny_env, 1, actions, log_path=str(tmp_path / "p.mcap"))
+    log = read_print_log(tmp_path / "p.mcap")
+    rep = replay_log(log, noise="off", env=tiny_env)
+    assert rep["first_divergence_step"] is None and rep["nozzle_err_mm"].max() < 1e-4
+
+
+def test_an_error_mid_print_stops_the_dispenser_and_keeps_the_log(tiny_env, tmp_path):
+    from diwbench.printer.session import print_slice
+    from diwbench.recording import read_print_log
+
+    def actions(t):
+        if t == 5:
+            raise RuntimeError("camera unplugged")
+        return np.zeros(2, np.float32)
+
+    driver = PrinterDriver.open("fake://")
+    with pytest.raises(RuntimeError, match="camera unplugged"):
+        print_slice(driver, PrinterProfile(), tiny_env, 0, actions, log_path=str(tmp_path / "p.mcap"))
+    fake = driver.transport
+    assert not fake.dispensing and fake.position[2] > tiny_env.sim.config.print_height_mm + 0.5
+    log = read_print_log(tmp_path / "p.mcap")
+    assert log.complete and log.steps == 5
+    assert log.summary["finished"] is False and "RuntimeError: camera unplugged" in log.summary["error"]
+
+
+def test_print_command_on_the_fake_printer(tmp_path, capsys):
+    from diwbench.cli import main
+
+    out = tmp_path / "print.json"
+    assert main(["print", "--task", "Outline-Tiny-v0", "--slice", "2", "--port", "fake://", "--no-progress",
+                 "--log", str(tmp_path / "p.mcap"), "--json", str(out)]) == 0
+    s = json.loads(out.read_text())
+    assert s["finished"] and s["steps"] > 0 and s["policy"] == "baseline" and s["resends"] == 0
+    assert main(["log", str(tmp_path / "p.mcap"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["metadata"]["source"] == "printer"
+
+
+@pytest.mark.parametrize("policy, message", [
+    ("width-feedback", "open-loop controllers only"),
+    ("constant:9,0", "speed must be in [0.2, 2.0] mm/s"),
+    ("log:/no/such.mcap", "no such file"),
+])
+def test_print_command_refuses_what_it_cannot_run(policy, message, capsys):
+    from diwbench.cli import main
+
+    assert main(["print", "--task", "Outline-Tiny-v0", "--policy", policy, "--port", "fake://"]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert message in err and "Traceback" not in err
