@@ -7,20 +7,24 @@ suite, cold. It lives in pytest's cache folder (.pytest_cache/d/, git-ignored); 
 the jax version, backend and program, so a stale entry is never used. JAX_COMPILATION_CACHE_DIR
 set in the environment takes precedence; `pytest -p no:cacheprovider` leaves the cache off.
 
-Most of the suite's time is XLA compiling for the CPU (an env step of the tiny task: 17.7 s on
-the 2-core machine, running 66 ms). With its loop-fusion emitters off and LLVM at -O1
-(`TEST_XLA_FLAGS`) the same program compiled in 10.5 s and ran in 76 ms: the suite compiles
-far more than it runs. The flags change only how XLA generates CPU code, not what it computes
-(to float rounding, within every test's tolerance); they are added to XLA_FLAGS unless
+Most of the suite's time is XLA compiling for the CPU. `TEST_XLA_FLAGS` sets LLVM to -O1,
+which compiles faster and changes only how the CPU code is generated, not what it computes (to
+float rounding, within every test's tolerance). The flags are added to XLA_FLAGS unless
 DIWBENCH_TEST_XLA_FLAGS=0 (then the suite compiles as users' programs do), and only if this
 jaxlib's XLA accepts them (it aborts on an unknown flag; checked once, in a subprocess).
+
+The suite also turned XLA's loop-fusion emitters off until 2026-12-19 (an env step compiled in
+10.5 s instead of 17.7 s). That flag miscompiles on jaxlib 0.10.2's CPU backend: a vmapped
+in-situ view of more than 4 envs repeats the first 4 envs' views (env b shows env b mod 4's
+deposit), found when the mismatch fit's batch of 12 replays came back in fours. It is dropped,
+and `tests/test_envs_observation.py::test_batched_views_match_single_views` guards against it.
 """
 
 from __future__ import annotations
 
 import os
 
-TEST_XLA_FLAGS = ("--xla_cpu_use_fusion_emitters=false", "--xla_backend_optimization_level=1")
+TEST_XLA_FLAGS = ("--xla_backend_optimization_level=1",)
 
 
 def _xla_accepts(flags: list[str]) -> bool:

@@ -206,6 +206,21 @@ def test_jit_and_vmap_match_unbatched():
     assert not np.allclose(batched[0], batched[1])
 
 
+def test_batched_views_match_single_views():
+    """A batch of 12 envs that share the nozzle, heading and target and differ in their
+    deposits: each view shows its own deposit. (XLA's CPU backend with its loop-fusion emitters
+    off, which the suite once used, repeated the first 4 views across the batch; tests/conftest.py.)"""
+    rng = np.random.default_rng(3)
+    h = np.linspace(0.05, 0.6, 12)[:, None, None] * (0.5 + rng.uniform(size=(1, R, R))).astype(np.float32)
+    t = jnp.asarray((rng.uniform(size=(R, R)) > 0.5).astype(np.float32))
+    xy, heading = jnp.array([9.0, 9.0]), jnp.float32(0.3)
+    kw = dict(bed_size_mm=L, height_scale_mm=0.5)
+    batched = jax.jit(jax.vmap(lambda hm: insitu_view(hm, t, ZEROS, xy, heading, **kw)))(jnp.asarray(h, jnp.float32))
+    for i in range(12):
+        single = jax.jit(lambda hm: insitu_view(hm, t, ZEROS, xy, heading, **kw))(jnp.asarray(h[i], jnp.float32))
+        np.testing.assert_allclose(np.asarray(batched[i]), np.asarray(single), atol=1e-5, err_msg=f"env {i}")
+
+
 def test_view_offsets():
     u, v = view_offsets_mm(3.5, 84)
     assert u.shape == v.shape == (84, 84)
