@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("diwbench.cli.calibrate", "calibrate the path-planner baseline's speed for a task"),
     "print": ("diwbench.cli.print_cmd", "print a task's slice on a printer over its serial port (or fake://) and log it"),
     "log": ("diwbench.cli.log", "show what a print log (MCAP) holds, also one cut short"),
+    "mismatch": ("diwbench.cli.mismatch", "locate where a print log and the simulator differ, and fit the physics left out"),
     "replay": ("diwbench.cli.replay", "replay a print log's commands in the simulator and show where they differ"),
 }
 

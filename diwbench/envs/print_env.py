@@ -302,6 +302,17 @@ class PrintEnv(Env):
 
     def step(self, state: State, action: jax.Array) -> State:
         """One control step (see the module docstring); done envs stay done and do not move."""
+        noise_state, factor = self.noise_params.step(state.pipeline_state.noise, STEP_MM)
+        return self._step(state, action, noise_state, factor)
+
+    def step_with_flow(self, state: State, action: jax.Array, flow_factor) -> State:
+        """`step` with the step's flow factor given (a multiple of the nominal flow, () >= 0)
+        instead of drawn from the flow noise: for replaying a recording under a model of its
+        flow (`diwbench.recording.mismatch`). The noise state is left as it was."""
+        factor = jnp.maximum(jnp.asarray(flow_factor, jnp.float32), 0.0)
+        return self._step(state, action, state.pipeline_state.noise, factor)
+
+    def _step(self, state: State, action: jax.Array, noise_state, factor) -> State:
         ps: PrintState = state.pipeline_state
         cfg = self.sim.config
         route = route_lib.take(self.routes, ps.slice_index)
@@ -314,7 +325,6 @@ class PrintEnv(Env):
         target = jnp.concatenate([adv.xy, jnp.array([cfg.print_height_mm])])
         run_done, path_done, s_next, next_xy = adv.run_done, adv.path_done, adv.s_next, adv.next_xy
 
-        noise_state, factor = self.noise_params.step(ps.noise, STEP_MM)
         flow = jnp.where(finished, 0.0, self.flow_mm3_s * factor)
         exit_speed = jnp.where(run_done, 0.0, speed)
         # A finished env holds still: a zero-length move of no duration.

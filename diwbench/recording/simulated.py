@@ -61,3 +61,45 @@ def write_simulated_log(path: str | os.PathLike, env, res: dict[str, Any], i: in
             metrics["height_std_um"] = float(res["height_std_um"][i])
         log.write_summary(steps=n, finished=bool(res["done"][i]), **metrics)
     return n
+
+
+def record_with_flow(path: str | os.PathLike, env, slice_index: int, actions, flow_factor, *, task: str,
+                     seed: int = 0, policy: str = "", env_overrides: dict[str, Any] | None = None) -> int:
+    """Simulate slice `slice_index` under a given flow, (T,) factors on the nominal flow, with
+    the actions (T, 2) open loop, and log it as a recording: a print whose physics is known, to
+    check `diwbench mismatch` against (the log's flow_factor is the truth). The print stops at
+    the route's end or after T steps; returns the steps written."""
+    import jax
+
+    from diwbench.evaluate import episode_keys
+
+    actions = jnp.asarray(actions, jnp.float32)
+    factors = jnp.asarray(flow_factor, jnp.float32)
+    if actions.ndim != 2 or actions.shape[1] != 2 or factors.shape != (actions.shape[0],):
+        raise ValueError(f"record_with_flow: actions must be (T, 2) and flow_factor (T,), got {actions.shape} and "
+                         f"{factors.shape}")
+
+    def body(st, xs):
+        a, f = xs
+        st = env.step_with_flow(st, a, f)
+        fields = jax.tree_util.tree_map(lambda x: x[0], log_fields(jax.tree_util.tree_map(lambda x: x[None], st)))
+        fields["nozzle_mm"] = st.pipeline_state.sim.nozzle_pos
+        return st, fields
+
+    key = episode_keys(jax.random.PRNGKey(seed), [int(slice_index)])[0]
+    final, fields = jax.jit(lambda k, xs: jax.lax.scan(body, env.reset_to(k, int(slice_index)), xs))(key, (actions, factors))
+    fields = jax.device_get(fields)
+    done = np.asarray(fields["done"]) > 0.5
+    n = int(np.argmax(done)) + 1 if done.any() else int(actions.shape[0])
+    speed = np.asarray(action_speed(actions[:, 0]), np.float64)
+    with PrintLogWriter(path, source="simulation", task=task, slice=int(slice_index), split=env.split, seed=int(seed),
+                        episode_key=EPISODE_KEY, policy=policy, env_overrides=env_overrides or {},
+                        flow_model="given per step (record_with_flow)", env=env.describe()) as log:
+        for t in range(n):
+            log.write_step(step=t, time_s=float(fields["time_s"][t]), action=np.asarray(actions[t], np.float64),
+                           speed_mm_s=float(speed[t]), offset_mm=float(MAX_OFFSET_MM * actions[t, 1]),
+                           nozzle_mm=fields["nozzle_mm"][t], done=bool(done[t]), flow_factor=float(factors[t]),
+                           reward=float(fields["reward"][t]), view=np.asarray(fields["view"][t]))
+        metrics = {k: float(final.metrics[k]) for k in ("average_offset_mm", "under_mm", "over_mm")}
+        log.write_summary(steps=n, finished=bool(done.any()), **metrics)
+    return n
