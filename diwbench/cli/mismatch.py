@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from diwbench.recording import PrintLogError, read_print_log
+    from diwbench.recording import read_print_log
     from diwbench.recording.mismatch import GRID, MODELS, WINDOWS, explain_mismatch, mismatch_summary
 
     console = Console(stderr=True)
