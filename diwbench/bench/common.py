@@ -48,3 +48,16 @@ def write_json(path: str, obj: Any) -> None:
         json.dump(obj, f, indent=2)
         f.write("\n")
     os.replace(tmp, path)
+
+
+def emit_json(target: str | None, obj: Any) -> bool:
+    """A command's `--json [FILE]`: write `obj` to FILE (atomically), or print it to stdout for
+    "-" (the flag without a file); nothing for None. True if it went to stdout, where the
+    command then prints nothing else."""
+    if not target:
+        return False
+    if target == "-":
+        print(json.dumps(obj, indent=2))
+        return True
+    write_json(target, obj)
+    return False

@@ -7,9 +7,8 @@
 from __future__ import annotations
 
 import argparse
-import json
 
-from diwbench.bench.common import write_json
+from diwbench.bench.common import emit_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -29,10 +28,7 @@ def run(args: argparse.Namespace) -> int:
     except PrintLogError as err:
         console.print(f"[red]diwbench log: {err}[/red]")
         return 2
-    if args.json and args.json != "-":
-        write_json(args.json, info)
-    if args.json == "-":
-        print(json.dumps(info, indent=2))
+    if emit_json(args.json, info):
         return 0
     meta = info["metadata"]
     console.print(f"[bold]{info['path']}[/bold]: {meta.get('source')} print of {meta.get('task', '?')} slice "

@@ -8,9 +8,8 @@ much each model closes the gap (`diwbench.recording.mismatch`).
 from __future__ import annotations
 
 import argparse
-import json
 
-from diwbench.bench.common import write_json
+from diwbench.bench.common import emit_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -52,10 +51,7 @@ def run(args: argparse.Namespace) -> int:
 
         plot_mismatch(out, args.png, title=args.file)
         summary["png"] = args.png
-    if args.json and args.json != "-":
-        write_json(args.json, summary)
-    if args.json == "-":
-        print(json.dumps(summary, indent=2))
+    if emit_json(args.json, summary):
         return 0
     loc = summary["located"]
     where = (f"from step {loc['first_step_over']} ({loc['steps_over_tolerance']} of {summary['steps']} steps over "

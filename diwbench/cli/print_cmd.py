@@ -14,9 +14,8 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 
-from diwbench.bench.common import write_json
+from diwbench.bench.common import emit_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -108,11 +107,7 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         console.print(f"[yellow]diwbench print: stopped; the dispenser was switched off; the log is {log_path}[/yellow]")
         return 130
-    if args.json and args.json != "-":
-        write_json(args.json, outcome)
-    if args.json == "-":
-        print(json.dumps(outcome, indent=2))
-    else:
+    if not emit_json(args.json, outcome):
         console.print(f"{args.task} slice {args.slice} on {profile.port}: {outcome['steps']} steps, "
                       f"{'finished' if outcome['finished'] else 'not finished'}; log {log_path}")
     return 0

@@ -8,9 +8,8 @@ recording and the simulation differ (per step: nozzle position, the view's depos
 from __future__ import annotations
 
 import argparse
-import json
 
-from diwbench.bench.common import write_json
+from diwbench.bench.common import emit_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -44,10 +43,7 @@ def run(args: argparse.Namespace) -> int:
 
         plot_replay(log, rep, args.png, title=f"{args.file}: replay ({args.noise} noise)")
         summary["png"] = args.png
-    if args.json and args.json != "-":
-        write_json(args.json, summary)
-    if args.json == "-":
-        print(json.dumps(summary, indent=2))
+    if emit_json(args.json, summary):
         return 0
     first = summary["first_divergence_step"]
     verdict = ("[green]the simulation reproduces the recording[/green] (within "
