@@ -81,6 +81,15 @@ def _gain(text: str, default: float) -> float:
         raise ValueError(f"policy {text!r}: expected {name}:GAIN, e.g. {name}:0.5") from None
 
 
+def constant_command(text: str) -> tuple[float, float]:
+    """(speed mm/s, offset mm) of a "constant:SPEED_MM_S,OFFSET_MM" string; ValueError naming it otherwise."""
+    try:
+        speed, offset = (float(x) for x in text[len("constant:"):].split(","))
+    except ValueError:
+        raise ValueError(f"policy {text!r}: expected constant:SPEED_MM_S,OFFSET_MM, e.g. constant:1.0,0.0") from None
+    return speed, offset
+
+
 def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
     """(policy_fn(obs, key) -> actions, a JSON-ready description) for a POLICY string; ValueError
     naming the string and the accepted forms otherwise."""
@@ -89,10 +98,7 @@ def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
     if text in ("baseline", "planner"):
         return path_planner.make_policy(env), {"policy": "baseline"}
     if text.startswith("constant:"):
-        try:
-            speed, offset = (float(x) for x in text[len("constant:"):].split(","))
-        except ValueError:
-            raise ValueError(f"policy {text!r}: expected constant:SPEED_MM_S,OFFSET_MM, e.g. constant:1.0,0.0") from None
+        speed, offset = constant_command(text)
         return path_planner.constant_policy(speed, offset), {"policy": "constant", "speed_mm_s": speed, "offset_mm": offset}
     if _is_named(text, "width-feedback"):
         from baselines import width_feedback

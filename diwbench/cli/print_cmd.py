@@ -48,10 +48,9 @@ def open_loop_actions(policy: str, env):
         a = np.asarray(path_planner.action_for(speed, 0.0))
         return (lambda t: a), {"policy": "baseline", "speed_mm_s": speed}
     if policy.startswith("constant:"):
-        try:
-            speed, offset = (float(x) for x in policy[len("constant:"):].split(","))
-        except ValueError:
-            raise ValueError(f"--policy {policy!r}: expected constant:SPEED_MM_S,OFFSET_MM, e.g. constant:1.0,0.0") from None
+        from baselines.controllers import constant_command
+
+        speed, offset = constant_command(policy)
         a = np.asarray(path_planner.action_for(speed, offset))
         return (lambda t: a), {"policy": "constant", "speed_mm_s": speed, "offset_mm": offset}
     if policy.startswith("log:"):

@@ -248,3 +248,8 @@ def advance(route: Routes, s, step_mm: float, offset_mm) -> Advance:
     s_next = jnp.where(run_done & ~path_done, route.next_start[i_now], s_new)
     next_xy, _ = point_at(route, s_next)
     return Advance(xy + offset_mm * normal, s_new, run_done, path_done, s_next, next_xy)
+
+
+advance_jit = jax.jit(advance, static_argnums=2)
+"""`advance` compiled once, for loops over steps on the host (the printer session, the mismatch
+tool's run clock): one route of `take`, arc s and offset as arrays."""

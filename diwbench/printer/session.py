@@ -21,7 +21,6 @@ from __future__ import annotations
 import time
 from typing import Any, Callable
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -29,10 +28,6 @@ from diwbench.envs import route as route_lib
 from diwbench.envs.print_env import MAX_OFFSET_MM, STEP_MM, action_speed
 from diwbench.printer.driver import PrinterDriver
 from diwbench.printer.profile import PrinterProfile
-
-
-def _advance_fn(env):
-    return jax.jit(lambda route, s, offset: route_lib.advance(route, s, STEP_MM, offset))
 
 
 def print_slice(printer: PrinterDriver, profile: PrinterProfile, env, slice_index: int,
@@ -47,7 +42,6 @@ def print_slice(printer: PrinterDriver, profile: PrinterProfile, env, slice_inde
     if not 0 <= int(slice_index) < env.n_slices:
         raise ValueError(f"slice_index must be in [0, {env.n_slices}), got {slice_index}")
     route = route_lib.take(env.routes, int(slice_index))
-    advance = _advance_fn(env)
     z_print = env.sim.config.print_height_mm
     limit = int(max_steps or env.episode_limit)
     s = route.first_s
@@ -76,7 +70,7 @@ def print_slice(printer: PrinterDriver, profile: PrinterProfile, env, slice_inde
             a = np.clip(np.nan_to_num(np.asarray(actions(t), np.float32).reshape(2)), -1.0, 1.0)
             speed = float(action_speed(jnp.asarray(a[0])))
             offset = float(MAX_OFFSET_MM * a[1])
-            adv = advance(route, s, jnp.float32(offset))
+            adv = route_lib.advance_jit(route, s, STEP_MM, jnp.float32(offset))
             printer.move_to(at(adv.xy, z_print), min(speed, profile.max_feed_mm_s))
             run_done, path_done = bool(adv.run_done), bool(adv.path_done)
             # where the step leaves the nozzle, as the env's step: at the next run's start after

@@ -38,7 +38,7 @@ import numpy as np
 
 from diwbench.envs import route as route_lib
 from diwbench.envs.observation import PIXELS_KEY
-from diwbench.envs.print_env import STEP_MM, action_speed
+from diwbench.envs.print_env import MAX_OFFSET_MM, STEP_MM, action_speed
 from diwbench.recording.reader import PrintLog, PrintLogError
 
 MODELS = {
@@ -107,12 +107,11 @@ def run_clock(env, index: int, actions: np.ndarray) -> tuple[np.ndarray, np.ndar
     step starts a run; from the route's kinematics and the commanded speeds (acceleration left
     out). Steps after the route's end repeat the last step's values."""
     route = route_lib.take(env.routes, int(index))
-    adv = jax.jit(lambda s, off: route_lib.advance(route, s, STEP_MM, off))
     s = route.first_s
     elapsed, starts, t_run, new_run = [], [], 0.0, True
     for a in np.asarray(actions, np.float32):
         speed = float(action_speed(jnp.asarray(a[0])))
-        step = adv(s, jnp.float32(0.315 * a[1]))
+        step = route_lib.advance_jit(route, s, STEP_MM, jnp.float32(MAX_OFFSET_MM * a[1]))
         dt = float(step.s_new - s) / max(speed, 1e-6)
         starts.append(new_run)
         elapsed.append(t_run + 0.5 * dt)
@@ -141,17 +140,17 @@ flow_drift. on_replay(done, total) reports progress. A log that its nominal repl
     falls in the first steps of runs), "models" (per model: description, parameters, residual,
     per-step residual and flow factors, improvement over nominal), "best" (its name) and
     "recorded_flow" (the log's own flow factors, where known: the truth for a simulated log)."""
-    from diwbench.recording.replay import VIEW_TOL, _env_for
+    from diwbench.recording.replay import VIEW_TOL, env_for_log
 
     if log.views is None:
         raise PrintLogError(f"{log.path}: the log has no views (/diw/view); the mismatch is measured on them")
     if int(grid) < 4 or int(windows) < 1:
         raise ValueError(f"explain_mismatch: grid must be >= 4 and windows >= 1, got {grid} and {windows}")
-    GRID = int(grid)  # noqa: N806 - the grid size of this fit
+    n_grid = int(grid)
     if log.steps < 4:
         raise PrintLogError(f"{log.path}: {log.steps} steps are too few to fit a model (at least 4)")
     if env is None:
-        env, index = _env_for(log, "off" if noise_free else "seed")
+        env, index = env_for_log(log, "off" if noise_free else "seed")
     else:
         index = int(log.metadata.get("slice", 0))
     from diwbench.evaluate import episode_keys
@@ -166,10 +165,10 @@ flow_drift. on_replay(done, total) reports progress. A log that its nominal repl
     done = [0]
 
     def score(factors: np.ndarray, everything: bool = False):
-        """(n, T) factor sequences (n <= GRID) -> the residual (n,) (mean over steps of the
+        """(n, T) factor sequences (n <= n_grid) -> the residual (n,) (mean over steps of the
         blurred views' mean |difference|) and its per-step values (n, T); with everything, also
         the unblurred per-step |difference| and the signed difference (n, T)."""
-        f = np.ones((GRID, T), np.float32)
+        f = np.ones((n_grid, T), np.float32)
         f[: len(factors)] = factors
         blurred, absd, signed = jax.device_get(run(jnp.asarray(f), key, jnp.int32(index), actions, recorded))
         done[0] += 1
@@ -196,7 +195,7 @@ flow_drift. on_replay(done, total) reports progress. A log that its nominal repl
     }
     models: dict[str, dict[str, Any]] = {}
     result = {"steps": T, "slice": index, "noise_free": noise_free, "located": located, "models": models,
-              "best": None, "parsimony": PARSIMONY, "jitter": JITTER, "grid": GRID,
+              "best": None, "parsimony": PARSIMONY, "jitter": JITTER, "grid": n_grid,
               "recorded_flow": log.flow_factor.tolist() if np.isfinite(log.flow_factor).any() else None}
     if not over.any():  # the nominal replay reproduces the recording: nothing to explain
         result["replays"] = done[0]
@@ -210,12 +209,12 @@ flow_drift. on_replay(done, total) reports progress. A log that its nominal repl
 
     # flow_gain: a coarse grid, then a fine one around its best
     k = _refine(lambda ks: score(np.repeat(ks[:, None], T, axis=1).astype(np.float32)),
-                np.linspace(0.4, 1.8, GRID), lo=0.05, hi=3.0, base=(1.0, r0[0], per0[0]))
+                np.linspace(0.4, 1.8, n_grid), lo=0.05, hi=3.0, base=(1.0, r0[0], per0[0]))
     gain_factors = np.full(T, k[0], np.float32)
     keep("flow_gain", {"k": float(k[0])}, gain_factors, k[1], k[2])
     # pressure_lag: a coarse grid over (k, tau) around the gain (k and tau trade off, so they are
     # searched together), then coordinate rounds: k given tau, tau given k
-    taus = np.geomspace(0.03, 10.0, GRID)
+    taus = np.geomspace(0.03, 10.0, n_grid)
     best = (0.0, k[0], k[1], k[2])  # (tau, k, residual, per-step); tau 0: no lag, the gain alone
     for kk in k[0] * np.array([0.85, 1.0, 1.2]):
         res, per = score((kk * (1.0 - np.exp(-elapsed[None, :] / taus[:, None]))).astype(np.float32))
@@ -227,9 +226,9 @@ flow_drift. on_replay(done, total) reports progress. A log that its nominal repl
     for _ in range(2 if tau[0] > 0 else 0):
         shape = 1.0 - np.exp(-elapsed / tau[0])
         k_lag = _refine(lambda ks: score((ks[:, None] * shape[None, :]).astype(np.float32)),
-                        np.linspace(k_lag[0] * 0.8, k_lag[0] * 1.25, GRID), lo=0.05, hi=3.0, base=(k_lag[0], tau[1], tau[2]))
+                        np.linspace(k_lag[0] * 0.8, k_lag[0] * 1.25, n_grid), lo=0.05, hi=3.0, base=(k_lag[0], tau[1], tau[2]))
         lag = lambda ts: score((k_lag[0] * (1.0 - np.exp(-elapsed[None, :] / ts[:, None]))).astype(np.float32))  # noqa: E731
-        tau = _refine(lag, np.geomspace(tau[0] / 2.0, tau[0] * 2.0, GRID), lo=1e-3, hi=100.0, geometric=True,
+        tau = _refine(lag, np.geomspace(tau[0] / 2.0, tau[0] * 2.0, n_grid), lo=1e-3, hi=100.0, geometric=True,
                       base=(tau[0], k_lag[1], k_lag[2]))
     keep("pressure_lag", {"k": float(k_lag[0]), "tau_s": float(tau[0])},
          k_lag[0] * (1.0 - np.exp(-elapsed / max(tau[0], 1e-9))), tau[1], tau[2])
@@ -239,8 +238,8 @@ flow_drift. on_replay(done, total) reports progress. A log that its nominal repl
     best_res, best_per = k[1], k[2]
     for j in range(n_win):
         lo_i = j * size
-        cand = np.repeat(drift[None, :], GRID, axis=0)
-        cand[1:, lo_i:] = (k[0] * np.linspace(0.55, 1.45, GRID - 1))[:, None]  # row 0: as it is
+        cand = np.repeat(drift[None, :], n_grid, axis=0)
+        cand[1:, lo_i:] = (k[0] * np.linspace(0.55, 1.45, n_grid - 1))[:, None]  # row 0: as it is
         res, per = score(cand)
         i = int(np.argmin(res))
         if res[i] < best_res:
@@ -252,11 +251,11 @@ flow_drift. on_replay(done, total) reports progress. A log that its nominal repl
     rng = np.random.default_rng(0)
 
     def expected(factors) -> tuple[float, float]:
-        """Mean and standard error of the residual over GRID replays of `factors`, each jittered
+        """Mean and standard error of the residual over n_grid replays of `factors`, each jittered
         by JITTER per step: the model's residual with the particles' chance averaged out."""
-        jitter = 1.0 + JITTER * rng.standard_normal((GRID, T))
+        jitter = 1.0 + JITTER * rng.standard_normal((n_grid, T))
         res = score((np.asarray(factors)[None, :] * jitter).astype(np.float32))[0]
-        return float(res.mean()), float(res.std(ddof=1) / np.sqrt(GRID))
+        return float(res.mean()), float(res.std(ddof=1) / np.sqrt(n_grid))
 
     chosen = None
     e_cur, se_cur = expected(np.ones(T))

@@ -14,15 +14,13 @@ and, where the log knows it, the flow factor.
 
 from __future__ import annotations
 
-import functools
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from diwbench.recording.reader import PrintLog, PrintLogError
-from diwbench.recording.simulated import log_fields
+from diwbench.recording.simulated import rollout
 
 NOISE_MODES = ("seed", "off")
 NOZZLE_TOL_MM = 1e-3
@@ -31,27 +29,9 @@ VIEW_TOL = 2.0 / 255.0
 """A deposit channel differing by more than this on average (two grey levels) counts as a divergence."""
 
 
-@functools.lru_cache(maxsize=4)
-def _replayer(env):
-    """jit(keys (1, 2), index (1,), actions (T, 2)) -> per-step fields, batched like print_slices."""
-    reset, step = jax.vmap(env.reset_to), jax.vmap(env.step)
-
-    def run(keys, index, actions):
-        def body(st, a):
-            st = step(st, a[None])
-            f = log_fields(st)
-            f["nozzle_mm"] = st.pipeline_state.sim.nozzle_pos
-            f["flow_factor"] = st.metrics["flow_factor"]
-            return st, jax.tree_util.tree_map(lambda x: x[0], f)
-
-        final, fields = jax.lax.scan(body, reset(keys, index), actions)
-        metrics = {k: final.metrics[k][0] for k in ("average_offset_mm", "under_mm", "over_mm", "height_std_um")}
-        return fields, metrics
-
-    return jax.jit(run)
-
-
-def _env_for(log: PrintLog, noise: str):
+def env_for_log(log: PrintLog, noise: str):
+    """(env, slice index) of the task, overrides and slice a log's metadata records, the flow
+    noise off for noise "off"; PrintLogError naming what is missing or does not fit."""
     import diwbench
 
     meta = log.metadata
@@ -88,7 +68,7 @@ def replay_log(log: PrintLog, *, noise: str = "seed", env=None) -> dict[str, Any
     if log.steps == 0:
         raise PrintLogError(f"{log.path}: the log has no steps to replay")
     if env is None:
-        env, index = _env_for(log, noise)
+        env, index = env_for_log(log, noise)
     else:
         index = int(log.metadata.get("slice", 0))
     seed = log.metadata.get("seed", 0) if noise == "seed" else 0
@@ -96,9 +76,8 @@ def replay_log(log: PrintLog, *, noise: str = "seed", env=None) -> dict[str, Any
         raise PrintLogError(f"{log.path}: metadata seed must be an integer, got {seed!r}")
     from diwbench.evaluate import episode_keys
 
-    keys = episode_keys(jax.random.PRNGKey(seed), [index])
-    fields, metrics = _replayer(env)(keys, jnp.asarray([index], jnp.int32), jnp.asarray(log.action, jnp.float32))
-    fields = jax.tree_util.tree_map(np.asarray, fields)
+    key = episode_keys(jax.random.PRNGKey(seed), [index])[0]
+    fields, metrics = rollout(env, key, index, log.action)
     nozzle_err = np.linalg.norm(fields["nozzle_mm"] - log.nozzle_mm, axis=-1)
     if log.views is not None:
         if log.views.shape[1:] != fields["view"].shape[1:]:
