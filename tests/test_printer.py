@@ -181,6 +181,25 @@ def test_a_session_prints_the_route_and_logs_it(tiny_env, tmp_path):
     assert log.metadata["profile"]["bed_origin_mm"] == [50.0, 60.0, 0.0]
 
 
+def test_travel_between_runs_is_lifted(tiny_env):
+    """Every move that crosses the bed without ink, after the first run started, goes at the
+    lifted height (a nozzle dragged through the deposit would smear it)."""
+    from diwbench.cli.print_cmd import open_loop_actions
+    from diwbench.printer.session import print_slice
+
+    actions, _ = open_loop_actions("baseline", tiny_env)
+    profile = PrinterProfile()
+    driver = PrinterDriver.open("fake://")
+    print_slice(driver, profile, tiny_env, 0, actions)
+    moves = driver.transport.moves
+    first_ink = next(i for i, m in enumerate(moves) if m.dispensing)
+    crossings = [b for a, b in zip(moves[first_ink:], moves[first_ink + 1:])
+                 if not b.dispensing and np.hypot(b.x - a.x, b.y - a.y) > 0.5]
+    assert len(crossings) >= 1  # Infill-Tiny's two runs: one travel
+    z = tiny_env.sim.config.print_height_mm
+    assert all(abs(m.z - (z + profile.lift_mm)) < 1e-3 for m in crossings)
+
+
 def test_the_printer_log_replays_in_the_simulator(tiny_env, tmp_path):
     """The session's kinematics are the env's: the replay's nozzle follows the log's."""
     from diwbench.cli.print_cmd import open_loop_actions
