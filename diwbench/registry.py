@@ -30,14 +30,13 @@ SPEC_KEYS = (
 )
 """Keys a task spec (and an override of `make`) may set."""
 
-SPLIT_ALIASES = {"heldout": "held_out", "held-out": "held_out", "test": "held_out"}
 _SIM_FIELDS = tuple(f.name for f in dataclasses.fields(SimConfig))
 
 
 @functools.lru_cache(maxsize=1)
 def _raw_specs() -> dict[str, dict[str, Any]]:
     specs: dict[str, dict[str, Any]] = {}
-    folder = importlib.resources.files("tasks")
+    folder = importlib.resources.files("diwbench.tasks")
     for entry in sorted(folder.iterdir(), key=lambda p: p.name):
         if not entry.name.endswith(".toml"):
             continue
@@ -137,7 +136,9 @@ def make(task_id: str, **overrides):
     s.pop("description", None)
     s.pop("id")
     if "split" in s:
-        s["split"] = SPLIT_ALIASES.get(s["split"], s["split"])
+        from diwbench.data.splits import canonical_split
+
+        s["split"] = canonical_split(s["split"])
     try:
         sim = SimConfig(**sim_over)
     except (TypeError, ValueError) as exc:

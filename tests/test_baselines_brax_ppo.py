@@ -22,8 +22,13 @@ import numpy as np
 import pytest
 from brax.envs.base import Env, State
 
-from baselines import brax_ppo
 from baselines.brax_ppo import LinearLR, PPOConfig, plan_segments
+from baselines.brax_ppo import cli as ppo_cli
+from baselines.brax_ppo import evaluate as ppo_evaluate
+from baselines.brax_ppo import networks as diw_networks
+from baselines.brax_ppo import schedule as ppo_schedule
+from baselines.brax_ppo import train as ppo_train
+from diwbench.control import checkpoint
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(HERE)
@@ -82,7 +87,7 @@ def test_paper_defaults():
 
 def test_network_is_mnih_2015():
     """Conv 32x8x8/4, 64x4x4/2, 64x3x3/1 (VALID: 84 -> 20 -> 9 -> 7), flatten 3136, dense 512."""
-    net = brax_ppo.network_factory(PPOConfig(task="x"))({"pixels/view": (84, 84, 3)}, 2)
+    net = diw_networks.network_factory(PPOConfig(task="x"))({"pixels/view": (84, 84, 3)}, 2)
     shapes = [a.shape for a in jax.tree_util.tree_leaves(jax.eval_shape(net.policy_network.init, jax.random.PRNGKey(0)))]
     kernels = [s for s in shapes if len(s) == 4]
     dense = [s for s in shapes if len(s) == 2]
@@ -95,7 +100,7 @@ def test_network_is_mnih_2015():
 @pytest.mark.parametrize("std", [0.3, 1.0])
 def test_initial_action_noise_is_the_configured_std(std):
     """The default Gaussian policy starts with the configured, state-independent std."""
-    net = brax_ppo.network_factory(PPOConfig(task="x", init_action_std=std))({"pixels/view": (84, 84, 3)}, 2)
+    net = diw_networks.network_factory(PPOConfig(task="x", init_action_std=std))({"pixels/view": (84, 84, 3)}, 2)
     params = net.policy_network.init(jax.random.PRNGKey(0))
     obs = {"pixels/view": jax.random.uniform(jax.random.PRNGKey(1), (3, 84, 84, 3))}
     out = net.policy_network.apply(None, params, obs)
@@ -105,7 +110,7 @@ def test_initial_action_noise_is_the_configured_std(std):
 
 
 def test_tanh_normal_is_still_available():
-    net = brax_ppo.network_factory(PPOConfig(task="x", action_distribution="tanh_normal"))({"pixels/view": (84, 84, 3)}, 2)
+    net = diw_networks.network_factory(PPOConfig(task="x", action_distribution="tanh_normal"))({"pixels/view": (84, 84, 3)}, 2)
     shapes = jax.tree_util.tree_leaves(jax.eval_shape(net.policy_network.init, jax.random.PRNGKey(0)))
     assert (512, 4) in [s.shape for s in shapes]  # mean and scale of 2 actions from the last layer
 
@@ -122,7 +127,7 @@ def test_initial_policy_acts_near_zero():
     from brax.training.agents.ppo import networks as ppo_networks
 
     obs = {"pixels/view": jax.random.uniform(jax.random.PRNGKey(3), (8, 84, 84, 3))}
-    net = brax_ppo.network_factory(PPOConfig(task="x"))({"pixels/view": (84, 84, 3)}, 2)
+    net = diw_networks.network_factory(PPOConfig(task="x"))({"pixels/view": (84, 84, 3)}, 2)
     params = (None, net.policy_network.init(jax.random.PRNGKey(0)), None)
     mean, _ = ppo_networks.make_inference_fn(net)(params, deterministic=True)(obs, jax.random.PRNGKey(0))
     assert mean.shape == (8, 2) and float(jnp.max(jnp.abs(mean))) < 0.05, mean
@@ -135,7 +140,7 @@ def test_gaussian_mean_stays_inside_its_bound():
 
     obs = {"pixels/view": jax.random.uniform(jax.random.PRNGKey(4), (8, 84, 84, 3))}
     for clip, bounded in ((1.0, True), (None, False)):
-        net = brax_ppo.network_factory(PPOConfig(task="x", action_mean_clip=clip, policy_init_scale=None))(
+        net = diw_networks.network_factory(PPOConfig(task="x", action_mean_clip=clip, policy_init_scale=None))(
             {"pixels/view": (84, 84, 3)}, 2)
         pp = net.policy_network.init(jax.random.PRNGKey(0))
         pp = jax.tree_util.tree_map(lambda w: w * 30.0, pp)  # a head driven far out
@@ -182,9 +187,9 @@ def test_residual_action_scale_limits_each_channel():
         with pytest.raises(ValueError, match="action_scale"):
             PPOConfig(task="x", action_scale=bad).validate()
     with pytest.raises(ValueError, match="action_scale has 3 values"):
-        brax_ppo.action_scale_for(PPOConfig(task="x", action_scale=(1.0, 0.0, 1.0)), FakePixelEnv())
-    assert brax_ppo.action_scale_for(PPOConfig(task="x"), FakePixelEnv()) == [1.0, 1.0]
-    assert brax_ppo.parse_args(["--task", "x", "--action-scale", "1,0"])[1].action_scale == (1.0, 0.0)
+        ppo_train.action_scale_for(PPOConfig(task="x", action_scale=(1.0, 0.0, 1.0)), FakePixelEnv())
+    assert ppo_train.action_scale_for(PPOConfig(task="x"), FakePixelEnv()) == [1.0, 1.0]
+    assert ppo_cli.parse_args(["--task", "x", "--action-scale", "1,0"])[1].action_scale == (1.0, 0.0)
 
 
 def test_speed_only_run_never_moves_the_offset(tmp_path):
@@ -195,19 +200,19 @@ def test_speed_only_run_never_moves_the_offset(tmp_path):
                     hidden_sizes=(8,), action_center="zero", action_scale=(1.0, 0.0), anneal_segments=1,
                     policy_init_scale=None)
     out = str(tmp_path / "run")
-    brax_ppo.train(cfg, out, env=FakePixelEnv(), progress=False)
+    ppo_train.train(cfg, out, env=FakePixelEnv(), progress=False)
     with open(os.path.join(out, "config.json")) as f:
         assert json.load(f)["action_scale_value"] == [1.0, 0.0]
-    policy = brax_ppo.load_policy(out)
+    policy = checkpoint.load_policy(out)
     np.testing.assert_allclose(policy.action_scale, [1.0, 0.0])
     obs = {"pixels/view": jax.random.uniform(jax.random.PRNGKey(3), (5, 16, 16, 3))}
     a = np.asarray(policy.batched(obs, jax.random.PRNGKey(0)))
     assert a.shape == (5, 2) and np.all(a[:, 1] == 0.0) and np.ptp(a[:, 0]) > 0
     # the evaluation's diagnostic override: the other channel alone
-    b = np.asarray(brax_ppo.load_policy(out, action_scale=(0.0, 1.0)).batched(obs, jax.random.PRNGKey(0)))
+    b = np.asarray(checkpoint.load_policy(out, action_scale=(0.0, 1.0)).batched(obs, jax.random.PRNGKey(0)))
     assert np.all(b[:, 0] == 0.0) and np.ptp(b[:, 1]) > 0
     with pytest.raises(ValueError, match="action_scale must be 2 values"):
-        brax_ppo.load_policy(out, action_scale=(1.0, 2.0))
+        checkpoint.load_policy(out, action_scale=(1.0, 2.0))
 
 
 class FakeStateEnv(FakePixelEnv):
@@ -228,10 +233,10 @@ def test_a_state_vector_reaches_both_networks_and_the_loaded_policy(tmp_path):
                     num_updates_per_batch=1, conv_channels=(4,), conv_kernels=(4,), conv_strides=(4,),
                     hidden_sizes=(8,), action_center="zero", anneal_segments=1, policy_init_scale=None)
     out = str(tmp_path / "run")
-    brax_ppo.train(cfg, out, env=FakeStateEnv(), progress=False)
+    ppo_train.train(cfg, out, env=FakeStateEnv(), progress=False)
     with open(os.path.join(out, "config.json")) as f:
         assert json.load(f)["observation_size"] == {"pixels/view": [16, 16, 3], "state": [2]}
-    policy = brax_ppo.load_policy(out)
+    policy = checkpoint.load_policy(out)
     pixels = jnp.zeros((3, 16, 16, 3), jnp.float32)
     state = jnp.array([[-0.9, 0.0], [0.0, 0.5], [0.9, -0.9]], jnp.float32)
     a = np.asarray(policy.batched({"pixels/view": pixels, "state": state}, jax.random.PRNGKey(0)))
@@ -243,8 +248,8 @@ def test_a_state_vector_reaches_both_networks_and_the_loaded_policy(tmp_path):
 
 def test_path_planner_center_needs_a_calibration():
     with pytest.raises(ValueError, match="--action-center zero"):
-        brax_ppo.action_center_for(PPOConfig(task="fake"), FakePixelEnv())
-    assert brax_ppo.action_center_for(PPOConfig(task="fake", action_center="zero"), FakePixelEnv()) == [0.0, 0.0]
+        ppo_train.action_center_for(PPOConfig(task="fake"), FakePixelEnv())
+    assert ppo_train.action_center_for(PPOConfig(task="fake", action_center="zero"), FakePixelEnv()) == [0.0, 0.0]
     with pytest.raises(ValueError, match="action_center must be one of"):
         PPOConfig(task="x", action_center="baseline").validate()
     with pytest.raises(ValueError, match="policy_init_scale"):
@@ -267,7 +272,7 @@ def test_segments_anneal_entropy_linearly():
     assert len(plan_segments(PPOConfig(task="x", num_timesteps=150, batch_size=4, unroll_length=5,
                                        num_minibatches=5, num_envs=4, anneal_segments=10))) == 2
     # resume plans: what is left after 300 steps (the end of segment 0)
-    legs = brax_ppo._legs(segs, 300)
+    legs = ppo_schedule._legs(segs, 300)
     assert [leg["leg_start"] for leg in legs] == [300, 600, 800]
 
 
@@ -299,28 +304,28 @@ def test_config_errors_name_the_argument():
 
 
 def test_center_speed_factor_scales_the_planners_speed(monkeypatch):
-    from baselines import calibration
-    from baselines.path_planner import action_for
+    from diwbench.control import calibration
+    from diwbench.control.planner import action_for
 
     monkeypatch.setattr(calibration, "speed_for", lambda env, path=None: 1.2)
     cfg = PPOConfig(task="fake", center_speed_factor=1.125).validate()
-    np.testing.assert_allclose(brax_ppo.action_center_for(cfg, FakePixelEnv()), np.asarray(action_for(1.35)), rtol=1e-6)
-    assert brax_ppo.action_center_for(PPOConfig(task="fake"), FakePixelEnv())[0] == pytest.approx(float(action_for(1.2)[0]))
+    np.testing.assert_allclose(ppo_train.action_center_for(cfg, FakePixelEnv()), np.asarray(action_for(1.35)), rtol=1e-6)
+    assert ppo_train.action_center_for(PPOConfig(task="fake"), FakePixelEnv())[0] == pytest.approx(float(action_for(1.2)[0]))
     with pytest.raises(ValueError, match="center_speed_factor must be in"):
         PPOConfig(task="x", center_speed_factor=2.0).validate()
     with pytest.raises(ValueError, match="needs action_center 'path_planner'"):
         PPOConfig(task="x", center_speed_factor=1.1, action_center="zero").validate()
     monkeypatch.setattr(calibration, "speed_for", lambda env, path=None: 1.92)
     with pytest.raises(ValueError, match="center_speed_factor 1.125: the centre.s speed 2.160 mm/s is out of range"):
-        brax_ppo.action_center_for(cfg, FakePixelEnv())
-    _, a = brax_ppo.parse_args(["--task", "Outline-v0", "--center-speed-factor", "1.1"])
+        ppo_train.action_center_for(cfg, FakePixelEnv())
+    _, a = ppo_cli.parse_args(["--task", "Outline-v0", "--center-speed-factor", "1.1"])
     assert a.center_speed_factor == 1.1
 
 
 def test_cli_train_is_the_default_subcommand():
-    _, a = brax_ppo.parse_args(["--task", "Outline-v0", "--num-envs", "8", "--hidden", "64,32"])
+    _, a = ppo_cli.parse_args(["--task", "Outline-v0", "--num-envs", "8", "--hidden", "64,32"])
     assert a.command == "train" and a.task == "Outline-v0" and a.num_envs == 8 and a.hidden == (64, 32)
-    _, e = brax_ppo.parse_args(["eval", "--checkpoint", "d", "--split", "heldout", "--json", "o.json"])
+    _, e = ppo_cli.parse_args(["eval", "--checkpoint", "d", "--split", "heldout", "--json", "o.json"])
     assert e.command == "eval" and e.checkpoint == "d" and e.json == "o.json"
 
 
@@ -340,13 +345,13 @@ def tiny_run(tmp_path_factory):
     """A tiny run, given a relative run directory (Orbax writes only to absolute paths, so
     the trainer must make it absolute; the summary's paths show that it did)."""
     base = str(tmp_path_factory.mktemp("ppo_tiny"))
-    from baselines import calibration
+    from diwbench.control import calibration
 
     cfg = PPOConfig(**TINY)
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(base)
         mp.setattr(calibration, "speed_for", lambda env, path=None: TINY_SPEED)
-        summary, params = brax_ppo.train_with_params(cfg, "run", progress=False)
+        summary, params = ppo_train.train_with_params(cfg, "run", progress=False)
     return os.path.join(base, "run"), cfg, summary, params
 
 
@@ -362,7 +367,7 @@ def test_tiny_training_run_dir(tiny_run):
     assert config["devices"]["local_device_count"] == jax.local_device_count()
     assert "jax" in config["versions"] and "brax" in config["versions"]
     assert config["observation_size"] == {"pixels/view": [84, 84, 3]}
-    from baselines.path_planner import action_for
+    from diwbench.control.planner import action_for
 
     np.testing.assert_allclose(config["action_center_value"], np.asarray(action_for(TINY_SPEED)), rtol=1e-6)
     with open(os.path.join(out, "progress.csv")) as f:
@@ -378,13 +383,13 @@ def test_tiny_checkpoint_loads_to_the_trained_actions(tiny_run):
 
     out, cfg, summary, params = tiny_run
     obs = {"pixels/view": jax.random.uniform(jax.random.PRNGKey(5), (2, 84, 84, 3))}
-    net = brax_ppo.network_factory(cfg)({"pixels/view": (84, 84, 3)}, 2)
+    net = diw_networks.network_factory(cfg)({"pixels/view": (84, 84, 3)}, 2)
     expected, _ = ppo_networks.make_inference_fn(net)(params, deterministic=True)(obs, jax.random.PRNGKey(0))
-    from baselines.path_planner import action_for
+    from diwbench.control.planner import action_for
 
     center = np.asarray(action_for(TINY_SPEED))  # a residual policy: the network's output is a correction
     expected = jnp.clip(expected + center, -1.0, 1.0)
-    policy = brax_ppo.load_policy(out)
+    policy = checkpoint.load_policy(out)
     np.testing.assert_allclose(policy.action_center, center)
     assert policy.step == 128
     for i in range(2):
@@ -401,19 +406,19 @@ def test_policy_actions_are_clipped_to_the_action_box():
         n = obs["pixels/view"].shape[0]
         return jnp.tile(jnp.array([[3.0, -0.5]]), (n, 1)), {}
 
-    policy = brax_ppo.Policy(infer, "step", 0, {"pixels/view": (84, 84, 3)}, True)
+    policy = checkpoint.Policy(infer, "step", 0, {"pixels/view": (84, 84, 3)}, True)
     np.testing.assert_allclose(np.asarray(policy({"pixels/view": np.zeros((84, 84, 3))})), [1.0, -0.5])
     batch = policy.batched({"pixels/view": jnp.zeros((3, 84, 84, 3))}, jax.random.PRNGKey(0))
     np.testing.assert_allclose(np.asarray(batch), [[1.0, -0.5]] * 3)
 
 
 def test_tiny_eval_two_slices(tiny_run, tmp_path):
-    from baselines.path_planner import constant_policy
+    from diwbench.control.planner import constant_policy
 
     out, cfg, _, _ = tiny_run
     png = str(tmp_path / "improvement.png")
     # the tiny task has no baseline calibration: a constant 1 mm/s path planner
-    res = brax_ppo.evaluate(out, split="all", max_slices=2, png=png, baseline_fn=constant_policy(1.0))
+    res = ppo_evaluate.evaluate(out, split="all", max_slices=2, png=png, baseline_fn=constant_policy(1.0))
     assert res["n_slices"] == 2 and res["split"] == "all" and res["checkpoint_step"] == 128
     sl = res["slices"]
     b, p = np.array(sl["baseline_average_offset_mm"]), np.array(sl["policy_average_offset_mm"])
@@ -427,7 +432,7 @@ def test_tiny_eval_two_slices(tiny_run, tmp_path):
     assert res["mean_speed_mm_s"]["policy"] == pytest.approx(float(np.mean(sl["policy_mean_speed_mm_s"])))
     assert set(res["flow_tracking"]) == {"baseline", "policy"}  # a noise-free task: the factor never moves
     assert res["flow_tracking"]["baseline"]["gain"] == [None, None]
-    from baselines.evaluation_stats import json_safe
+    from diwbench.jsonio import json_safe
 
     json.dumps(json_safe(res), allow_nan=False)
 
@@ -455,12 +460,12 @@ def test_exported_bundle_acts_as_the_run(tiny_run, tmp_path):
     network; every tool that takes a run takes it."""
     import tarfile
 
-    from baselines import controllers, policy_bundle
     from diwbench.bench import policy as bench_policy
+    from diwbench.control import spec as controllers
 
     out, cfg, summary, _ = tiny_run
     path = str(tmp_path / "tiny.policy.tar.gz")
-    rc = brax_ppo.main(["export", "--checkpoint", out, "--out", path, "--json", str(tmp_path / "x.json")])
+    rc = ppo_cli.main(["export", "--checkpoint", out, "--out", path, "--json", str(tmp_path / "x.json")])
     assert rc == 0
     info = json.load(open(tmp_path / "x.json"))
     assert info["bundle"] == path and info["step"] == 128 and info["bytes"] == os.path.getsize(path)
@@ -473,7 +478,7 @@ def test_exported_bundle_acts_as_the_run(tiny_run, tmp_path):
     # the value network is left out: the bundle is smaller than the checkpoint it came from
     assert os.path.getsize(path) < 0.75 * _dir_bytes(summary["checkpoint"])
 
-    from_run, from_file = brax_ppo.load_policy(out), brax_ppo.load_policy(path)
+    from_run, from_file = checkpoint.load_policy(out), checkpoint.load_policy(path)
     assert from_file.step == 128 and from_file.step_dir == path
     assert from_file.run == from_run.run and from_file.observation_size == from_run.observation_size
     np.testing.assert_allclose(from_file.action_center, from_run.action_center)
@@ -485,12 +490,12 @@ def test_exported_bundle_acts_as_the_run(tiny_run, tmp_path):
 
     # the tools: controller strings, the env overrides the run was trained with, the latency bench
     assert controllers.is_checkpoint(path) and not controllers.is_checkpoint(str(tmp_path / "x.json"))
-    assert controllers.checkpoint_overrides([path]) == brax_ppo.run_env_overrides(from_run.run)
-    assert brax_ppo.run_env_overrides(from_run.run)["pool_size"] == 64
+    assert controllers.checkpoint_overrides([path]) == checkpoint.run_env_overrides(from_run.run)
+    assert checkpoint.run_env_overrides(from_run.run)["pool_size"] == 64
     res = bench_policy.run(argparse.Namespace(checkpoint=path, repeats=5, warmup=1, stochastic=False, json=None))
     assert res["checkpoint"] == path and res["checkpoint_step"] == 128
     # the default name sits in the run directory
-    default = policy_bundle.export(out)
+    default = checkpoint.export(out)
     assert default["bundle"] == os.path.join(out, "policy.tar.gz") and os.path.isfile(default["bundle"])
     os.remove(default["bundle"])
 
@@ -499,19 +504,18 @@ def test_bundle_errors_name_the_file(tiny_run, tmp_path):
     import io
     import tarfile
 
-    from baselines import policy_bundle
 
     out, _, _, _ = tiny_run
     empty = tmp_path / "empty"
     empty.mkdir()
     with pytest.raises(ValueError, match="no Brax PPO checkpoint"):
-        policy_bundle.export(str(empty))
+        checkpoint.export(str(empty))
     with pytest.raises(ValueError, match="folder does not exist"):
-        policy_bundle.export(out, str(tmp_path / "missing" / "p.tar.gz"))
+        checkpoint.export(out, str(tmp_path / "missing" / "p.tar.gz"))
     text = tmp_path / "notes.txt"
     text.write_text("not an archive")
     with pytest.raises(ValueError, match=r"notes.txt: a file that is not a policy bundle"):
-        brax_ppo.load_policy(str(text))
+        checkpoint.load_policy(str(text))
     # a tar archive without the manifest, and one of another format version
     stray = tmp_path / "stray.tar.gz"
     with tarfile.open(stray, "w:gz") as tar:
@@ -520,8 +524,8 @@ def test_bundle_errors_name_the_file(tiny_run, tmp_path):
         info.size = len(data)
         tar.addfile(info, io.BytesIO(data))
     with pytest.raises(ValueError, match=r"stray.tar.gz: no diwbench_policy.json"):
-        brax_ppo.load_policy(str(stray))
-    good = policy_bundle.export(out, str(tmp_path / "good.tar.gz"))["bundle"]
+        checkpoint.load_policy(str(stray))
+    good = checkpoint.export(out, str(tmp_path / "good.tar.gz"))["bundle"]
     future = tmp_path / "future.tar.gz"
     with tarfile.open(good) as src, tarfile.open(future, "w:gz") as dst:
         for member in src.getmembers():
@@ -533,15 +537,15 @@ def test_bundle_errors_name_the_file(tiny_run, tmp_path):
                 member.size, f = len(data), io.BytesIO(data)
             dst.addfile(member, f)
     with pytest.raises(ValueError, match=r"future.tar.gz: format version 99"):
-        brax_ppo.load_policy(str(future))
+        checkpoint.load_policy(str(future))
     # a bundle cut short in transfer
     cut = tmp_path / "cut.tar.gz"
     cut.write_bytes(open(good, "rb").read()[: os.path.getsize(good) // 2])
     with pytest.raises(ValueError, match=r"cut.tar.gz: "):
-        brax_ppo.load_policy(str(cut))
-    assert brax_ppo.main(["export", "--checkpoint", str(empty)]) == 2
+        checkpoint.load_policy(str(cut))
+    assert ppo_cli.main(["export", "--checkpoint", str(empty)]) == 2
     with pytest.raises(ValueError, match="already a policy bundle"):
-        policy_bundle.export(good)
+        checkpoint.export(good)
 
 
 # two devices, resume (fake env) ----------------------------------------------------------------
@@ -554,8 +558,9 @@ def _two_device_script(out: str) -> str:
         import jax
         assert jax.local_device_count() == 2, jax.devices()
         from test_baselines_brax_ppo import FakePixelEnv
-        from baselines import brax_ppo
         from baselines.brax_ppo import PPOConfig
+        from baselines.brax_ppo import train as ppo_train
+        from diwbench.control import checkpoint
         small = dict(task="fake", num_envs=4, unroll_length=4, batch_size=4, num_minibatches=2,
                      num_updates_per_batch=1, conv_channels=(4,), conv_kernels=(4,), conv_strides=(4,),
                      hidden_sizes=(8,), action_center="zero")
@@ -567,14 +572,14 @@ def _two_device_script(out: str) -> str:
         cfg = PPOConfig(num_timesteps=64, anneal_segments=2, **small)
         out = {out!r}
         # a run cut short after its first segment (its checkpoint written) ...
-        all_legs = brax_ppo._legs
-        brax_ppo._legs = lambda segments, done: all_legs(segments, done)[:1]
-        s = brax_ppo.train(cfg, out, env=FakePixelEnv(), progress=False)
-        brax_ppo._legs = all_legs
+        all_legs = ppo_train._legs
+        ppo_train._legs = lambda segments, done: all_legs(segments, done)[:1]
+        s = ppo_train.train(cfg, out, env=FakePixelEnv(), progress=False)
+        ppo_train._legs = all_legs
         assert s["devices"] == 2 and s["total_steps"] == 64 and s["checkpoint_step"] == 32, s
         assert json.load(open(os.path.join(out, "config.json")))["devices"]["local_device_count"] == 2
         # ... resumed: only the second segment runs, from the first one's checkpoint
-        r = brax_ppo.train(PPOConfig(task="ignored"), out, resume=True, env=FakePixelEnv(), progress=False)
+        r = ppo_train.train(PPOConfig(task="ignored"), out, resume=True, env=FakePixelEnv(), progress=False)
         assert r["resumed_from_step"] == 32 and r["steps_this_call"] == 32 and r["checkpoint_step"] == 64, r
         assert r["task"] == "fake"
         legs = sorted(os.listdir(os.path.join(out, "checkpoints")))
@@ -582,7 +587,7 @@ def _two_device_script(out: str) -> str:
         rows = list(csv.DictReader(open(os.path.join(out, "progress.csv"))))
         entropy = {{x["step"]: float(x["entropy_cost"]) for x in rows}}
         assert entropy == {{"32": 0.0075, "64": 0.0025}}, entropy  # 0.01 (1 - midpoint / 64)
-        p = brax_ppo.load_policy(out)
+        p = checkpoint.load_policy(out)
         a = p({{"pixels/view": jax.numpy.zeros((16, 16, 3))}})
         assert a.shape == (2,)
         print("OK")

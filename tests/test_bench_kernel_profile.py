@@ -64,9 +64,10 @@ def test_missing_trace_is_a_clear_error(tmp_path):
 
 def test_bench_sim_writes_its_kernel_profile(tmp_path, monkeypatch):
     """`python -m diwbench.bench sim --profile DIR` keeps the by-source table in its JSON."""
-    from diwbench.bench.__main__ import main
     import json
     import os
+
+    from diwbench.bench.__main__ import main
 
     monkeypatch.setenv("XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))  # restored after the test
 

@@ -58,7 +58,8 @@ def test_tasks_lists_the_registry_as_json(capsys):
 
 def test_calibration_is_refused_for_other_settings(tmp_path):
     import diwbench
-    from baselines import calibration, path_planner
+    from diwbench.control import calibration
+    from diwbench.control import planner as path_planner
 
     env = diwbench.make("Outline-Tiny-v0")
     assert 0.2 <= calibration.speed_for(env) <= 2.0  # the shipped record
@@ -66,14 +67,14 @@ def test_calibration_is_refused_for_other_settings(tmp_path):
     with pytest.raises(ValueError, match="diwbench calibrate --task Outline-Tiny-v0"):
         path_planner.make_policy(other, calibration_file=tmp_path / "none.json")
     # a record made for other settings is refused, not used
-    rec = json.loads(calibration.calibration_path().read_text())["Outline-Tiny-v0"]
+    rec = json.loads(calibration.SHIPPED_PATH.read_text())["Outline-Tiny-v0"]
     (tmp_path / "c.json").write_text(json.dumps({"Outline-Tiny-v0": rec}))
     with pytest.raises(ValueError, match="was made for"):
         calibration.speed_for(other, tmp_path / "c.json")
 
 
 def test_fit_power_law_recovers_a_known_law():
-    from baselines.calibration import fit_power_law
+    from diwbench.control.calibration import fit_power_law
 
     speeds = [0.5, 1.0, 2.0]
     widths = [0.8 * v ** -0.5 for v in speeds]

@@ -3,7 +3,15 @@ square, difficulty relative to the bead width, spec parsing errors."""
 
 import pytest
 
-from diwbench.data import SHAPES, build_slice, make_shape, parse_shape_spec, procedural_dataset, procedural_spec, procedural_specs
+from diwbench.data import (
+    SHAPES,
+    build_slice,
+    make_shape,
+    parse_shape_spec,
+    procedural_dataset,
+    procedural_spec,
+    procedural_specs,
+)
 from diwbench.geometry import ParameterError, check_orientation
 
 FAMILIES = {"square", "rounded-rect", "plate-holes", "plate-square-holes", "l-bracket", "t-bracket", "gear", "star", "slot", "ribs", "concave"}

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 import diwbench
-from baselines import path_planner
+from diwbench.control import planner as path_planner
 from diwbench.envs import route as route_lib
 from diwbench.envs.observation import PIXELS_KEY, mask_bounds
 from diwbench.envs.print_env import BEAD_POINTS
 from diwbench.envs.wrappers import wrap_for_training
-from diwbench.evaluate import print_slices
+from diwbench.evaluation.rollout import print_slices
 from tests.route_helpers import polyline_route
 
 TASK = "Outline-Tiny-Noisy-v0"

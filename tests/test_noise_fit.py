@@ -1,4 +1,4 @@
-"""Offline fit (diwbench.noise.fit): the shipped JSON against a fresh fit, CSV checks, the CLI."""
+"""Offline fit (diwbench.noise.fit, `diwbench noise-fit`): the shipped JSON against a fresh fit, CSV checks, the CLI."""
 
 import json
 import os
@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from diwbench.cli import main as diwbench_main
 from diwbench.noise import fit as nfit
 from diwbench.noise.model import DEFAULT_JSON, load_flow_noise
 
@@ -111,7 +112,7 @@ def test_band_fractions_discriminate():
 def test_cli_fits_writes_json_and_plot(tmp_path, capsys):
     csv_path = _write_csv(tmp_path / "w.csv", _fake_widths())
     out, png = tmp_path / "fn.json", tmp_path / "fn.png"
-    rc = nfit.main(["--csv", str(csv_path), "--out", str(out), "--json", "--png", str(png), "--order", "2"])
+    rc = diwbench_main(["noise-fit", "--csv", str(csv_path), "--out", str(out), "--json", "--png", str(png), "--order", "2"])
     assert rc == 0
     summary = json.loads(capsys.readouterr().out)
     data = json.loads(out.read_text())
@@ -126,7 +127,7 @@ def test_cli_fits_writes_json_and_plot(tmp_path, capsys):
 
 def test_cli_bad_csv_returns_error(tmp_path, capsys):
     csv_path = _write_csv(tmp_path / "bad.csv", _fake_widths(), header="print,sample,w")
-    rc = nfit.main(["--csv", str(csv_path), "--out", str(tmp_path / "x.json")])
+    rc = diwbench_main(["noise-fit", "--csv", str(csv_path), "--out", str(tmp_path / "x.json")])
     assert rc == 2
     assert "width_px" in capsys.readouterr().err
     assert not (tmp_path / "x.json").exists()

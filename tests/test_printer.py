@@ -6,10 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from diwbench.printer import PrinterDriver, PrinterError, PrinterProfile, PrinterTimeout, load_profile
-from diwbench.printer import gcode
+from diwbench.printer import PrinterDriver, PrinterError, PrinterProfile, PrinterTimeout, gcode, load_profile
 from diwbench.printer.fake import FakeMarlin
-
 
 # G-code -------------------------------------------------------------------------------------
 

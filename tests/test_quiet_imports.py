@@ -8,7 +8,6 @@ import types
 
 from diwbench import _quiet
 
-
 # Run first in the child: make `warp` and `mujoco_warp` unimportable, as on a machine without
 # the Warp back end, so the tests below mean the same where Warp happens to be installed.
 _HIDE_WARP = """

@@ -15,7 +15,8 @@ GRID = 6  # a coarser grid than the default 12: half the replays' cost
 @pytest.fixture(scope="module")
 def setup():
     import diwbench
-    from baselines import calibration, path_planner
+    from diwbench.control import calibration
+    from diwbench.control import planner as path_planner
     from diwbench.recording.mismatch import run_clock
 
     env = diwbench.make(TASK)

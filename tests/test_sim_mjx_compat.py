@@ -6,8 +6,10 @@ import pytest
 from mujoco import mjx
 from mujoco.mjx._src import scan
 
-from diwbench.sim import mjx_step  # importing it installs the helpers
-from diwbench.sim import mjx_compat
+from diwbench.sim import (
+    mjx_compat,
+    mjx_step,  # importing it installs the helpers
+)
 from diwbench.sim.config import SimConfig
 from diwbench.sim.scene import build_model
 

@@ -10,9 +10,9 @@ import pytest
 from diwbench.demo import run_demo
 from diwbench.sim import heightfield as hf
 from diwbench.sim.measure import bead_widths
+from diwbench.sim.neighbors import grid_candidates
 from diwbench.sim.nozzle import nozzle_sdf
 from diwbench.sim.pbf import density
-from diwbench.sim.neighbors import grid_candidates
 from tests.sim_helpers import SMALL, print_line, small_sim
 
 

@@ -1,7 +1,7 @@
 """Unit tests of the simulator's parts: MJX step, gantry, nozzle, heightfield, determinism."""
 
-from pathlib import Path
 import os
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from diwbench.sim import gantry, heightfield as hf
+from diwbench.sim import gantry
+from diwbench.sim import heightfield as hf
 from diwbench.sim.config import NozzleGeometry, SimConfig
 from diwbench.sim.mjx_step import particle_step
 from diwbench.sim.nozzle import fit_nozzle_cad, nozzle_sdf

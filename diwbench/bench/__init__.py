@@ -1,4 +1,5 @@
-"""Benchmarks: `python -m diwbench.bench NAME [--json OUT] ...`, each printing JSON.
+"""Benchmarks: `diwbench bench NAME [--json [FILE]] ...` (or `python -m diwbench.bench`), each
+printing JSON.
 
 Each benchmark lives in its own module (`diwbench.bench.sim`, `diwbench.bench.slice`, ...)
 defining `add_arguments(parser)` and `run(args) -> dict`.

@@ -1,9 +1,8 @@
-"""Helpers shared by the benchmarks: device description, timing, JSON output."""
+"""Helpers shared by the benchmarks: device description and timing (JSON output: diwbench.jsonio)."""
 
 from __future__ import annotations
 
 import datetime
-import json
 import os
 import platform
 import time
@@ -37,27 +36,3 @@ def time_call(fn: Callable[[], Any], repeats: int, min_seconds: float = 0.0) -> 
             break
     times.sort()
     return times[len(times) // 2]
-
-
-def write_json(path: str, obj: Any) -> None:
-    """Write `obj` to `path` atomically (a crash leaves the old file or the new one, whole)."""
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=2)
-        f.write("\n")
-    os.replace(tmp, path)
-
-
-def emit_json(target: str | None, obj: Any) -> bool:
-    """A command's `--json [FILE]`: write `obj` to FILE (atomically), or print it to stdout for
-    "-" (the flag without a file); nothing for None. True if it went to stdout, where the
-    command then prints nothing else."""
-    if not target:
-        return False
-    if target == "-":
-        print(json.dumps(obj, indent=2))
-        return True
-    write_json(target, obj)
-    return False

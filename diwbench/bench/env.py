@@ -11,7 +11,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from diwbench.bench.common import device_info, time_call, write_json
+from diwbench.bench.common import device_info, time_call
+from diwbench.jsonio import write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from baselines.brax_ppo import load_policy
+    from diwbench.control.checkpoint import load_policy
 
     if args.repeats < 1:
         raise ValueError(f"--repeats must be >= 1, got {args.repeats}")

@@ -14,7 +14,8 @@ import time
 
 import numpy as np
 
-from diwbench.bench.common import device_info, time_call, write_json
+from diwbench.bench.common import device_info, time_call
+from diwbench.jsonio import write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -162,7 +163,8 @@ def stage_times(sim, states, tip, repeats: int) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from diwbench.sim import collision, emitter, heightfield as hf, neighbors, pbf
+    from diwbench.sim import collision, emitter, neighbors, pbf
+    from diwbench.sim import heightfield as hf
 
     cfg = sim.config
     tip = jnp.asarray(tip)

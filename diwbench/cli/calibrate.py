@@ -2,24 +2,28 @@
 
 Prints straight lines at a few speeds with the task's simulator and flow, measures the settled
 bead widths, and solves for the speed at which the bead is as wide as the planner assumed
-(see baselines/calibration.py). The result is stored by task id in the calibration file that
-`baselines.path_planner` reads (default: the shipped baselines/calibration.json).
-`--flow` instead reports the flow that gives the planned width at the planned speed (for
-authors of task specs; nothing is stored).
+(diwbench/control/calibration.py). The result is stored by task id in `--out` (default:
+calibration.json in the user cache, ~/.cache/diwbench/); the calibrations shipped with the
+package are the benchmark's frozen data and are never rewritten. The tools use a stored file
+where $DIWBENCH_CALIBRATION names it. `--flow` instead reports the flow that gives the planned
+width at the planned speed (for authors of task specs; nothing is stored).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+
+from diwbench.jsonio import add_json_argument
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", required=True, nargs="+", help="task id(s)")
-    parser.add_argument("--out", default=None, help="calibration file to update (default: $DIWBENCH_CALIBRATION or the shipped one)")
+    parser.add_argument("--out", default=None,
+                        help="calibration file to add the records to (default: calibration.json in the user cache, "
+                             "~/.cache/diwbench); the tools read it where $DIWBENCH_CALIBRATION names it")
     parser.add_argument("--speeds", type=float, nargs="+", default=None, help="line speeds (mm/s, default 0.6 1.0 1.6)")
     parser.add_argument("--flow", action="store_true", help="solve for the task flow at the planned speed instead")
-    parser.add_argument("--json", nargs="?", const="-", metavar="FILE", help="write the results as JSON (no FILE: stdout)")
+    add_json_argument(parser, "the results")
     parser.add_argument("--png", metavar="OUT", help="plot the measured widths and the fitted law (one panel per task)")
 
 
@@ -27,10 +31,17 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     import diwbench
-    from baselines import calibration
-    from diwbench.bench.common import write_json
+    from diwbench.control import calibration
+    from diwbench.jsonio import emit_json
+    from diwbench.user_files import writable_output
 
     console = Console(stderr=True)
+    try:
+        if args.out is not None and not args.flow:
+            writable_output(args.out, "baseline calibration")  # before minutes of printing
+    except ValueError as err:
+        console.print(f"[red]diwbench calibrate: {err}[/red]")
+        return 2
     results = []
     for tid in args.task:
         try:
@@ -49,15 +60,14 @@ def run(args: argparse.Namespace) -> int:
         else:
             path = calibration.save(rec, args.out)
             console.print(f"{tid}: baseline speed {rec['speed_mm_s']:.3f} mm/s (widths {[round(w, 3) for w in rec['widths_mm']]} mm "
-                          f"at {rec['speeds_mm_s']} mm/s); stored in {path}")
+                          f"at {rec['speeds_mm_s']} mm/s); stored in {path} (used where "
+                          f"${calibration.ENV_VAR}={path})")
+            rec = dict(rec, stored_in=str(path))
         results.append(dict(rec, task_id=tid))
     if args.png:
         _plot(results, args.png, flow=args.flow)
         console.print(f"wrote {args.png}")
-    if args.json == "-":
-        print(json.dumps(results, indent=2))
-    elif args.json:
-        write_json(args.json, results)
+    emit_json(args.json, results)
     return 0
 
 

@@ -7,7 +7,7 @@ import argparse
 import json
 import os
 
-from diwbench.bench.common import write_json
+from diwbench.jsonio import write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

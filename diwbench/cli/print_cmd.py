@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import datetime
 
-from diwbench.bench.common import emit_json
+from diwbench.jsonio import emit_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -41,17 +41,17 @@ def open_loop_actions(policy: str, env):
     the policy if it is not an open-loop one this command can run."""
     import numpy as np
 
-    from baselines import calibration, path_planner
+    from diwbench.control import calibration, planner
 
     if policy in ("baseline", "planner"):
         speed = calibration.speed_for(env)
-        a = np.asarray(path_planner.action_for(speed, 0.0))
+        a = np.asarray(planner.action_for(speed, 0.0))
         return (lambda t: a), {"policy": "baseline", "speed_mm_s": speed}
     if policy.startswith("constant:"):
-        from baselines.controllers import constant_command
+        from diwbench.control.spec import constant_command
 
         speed, offset = constant_command(policy)
-        a = np.asarray(path_planner.action_for(speed, offset))
+        a = np.asarray(planner.action_for(speed, offset))
         return (lambda t: a), {"policy": "constant", "speed_mm_s": speed, "offset_mm": offset}
     if policy.startswith("log:"):
         from diwbench.recording import read_print_log

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from diwbench.bench.common import emit_json
+from diwbench.jsonio import emit_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

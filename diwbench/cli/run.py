@@ -5,10 +5,11 @@
     diwbench run --task Outline-Noisy-v0 --policy runs/ppo/ --slice 0     # a PPO checkpoint
     diwbench run --task Outline-Tiny-Noisy-v0 --slice 0 --log logs/print.mcap   # log it (MCAP), see diwbench replay
 
-POLICY: `baseline` (the calibrated path planner), `constant:SPEED_MM_S,OFFSET_MM`,
-`width-feedback[:GAIN]`, `width-integral[:GAIN]` (baselines.width_feedback), or a checkpoint directory of
-`python -m baselines.brax_ppo` (see baselines.controllers). The env is made with the overrides a checkpoint was trained
-with (`--env` of its run) and those the controller needs.
+POLICY: a controller by name (`diwbench.control.spec`): `baseline` (the calibrated path planner),
+`constant:SPEED_MM_S,OFFSET_MM`, `width-feedback[:GAIN]`, `width-integral[:GAIN]`,
+`width-integral-path[:GAIN]`, `flow-estimate[:GAIN]`, a PPO run directory or a policy bundle. The
+env is made with the overrides a checkpoint was trained with (`--env` of its run) and those the
+controller needs.
 """
 
 from __future__ import annotations
@@ -16,8 +17,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from baselines.controllers import POLICY_HELP, env_overrides_for, parse_policy
-from diwbench.bench.common import write_json
+from diwbench.control.spec import POLICY_HELP, env_overrides_for, parse_policy
+from diwbench.jsonio import write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -43,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     import jax
 
     import diwbench
-    from diwbench.evaluate import print_slices, progress_bar
+    from diwbench.evaluation.rollout import print_slices, progress_bar
 
     try:
         overrides = env_overrides_for([args.policy])  # a checkpoint's own, what a controller needs

@@ -16,7 +16,7 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from diwbench.bench.common import write_json
+    from diwbench.jsonio import write_json
     from diwbench.registry import spec, task_ids
 
     specs = [spec(t) for t in task_ids() if args.pattern.lower() in t.lower()]

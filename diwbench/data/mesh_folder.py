@@ -20,9 +20,9 @@ import math
 import os
 from pathlib import Path
 
+from diwbench.data.specs import SliceSpec
 from diwbench.geometry.errors import ParameterError
 from diwbench.geometry.mesh_io import MESH_EXTENSIONS
-from diwbench.data.specs import SliceSpec
 
 TABLE_COLUMNS = ("mesh", "cut_height", "slice_scale")
 

@@ -7,14 +7,14 @@ import time
 from typing import Any
 
 import trimesh
+from shapely import affinity
 
+from diwbench.data.procedural import make_shape, parse_shape_spec
 from diwbench.geometry.config import SliceConfig
 from diwbench.geometry.errors import MeshLoadError, ParameterError
 from diwbench.geometry.mesh_io import load_mesh, normalise_mesh
 from diwbench.geometry.pipeline import Slice, slice_mesh, slice_region
 from diwbench.geometry.slicing import check_height, check_scale, place_on_bed
-from diwbench.data.procedural import make_shape, parse_shape_spec
-from shapely import affinity
 
 
 @dataclasses.dataclass(frozen=True)

@@ -24,6 +24,9 @@ TRAIN = "train"
 HELD_OUT = "held_out"
 ALL = "all"
 SPLITS = (TRAIN, HELD_OUT, ALL)
+SPLIT_NAMES = {TRAIN: TRAIN, HELD_OUT: HELD_OUT, "heldout": HELD_OUT, "held-out": HELD_OUT, "test": HELD_OUT, ALL: ALL}
+"""Every name a command or a task spec accepts for a split, and the split it means: the one
+table of split names and aliases."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +66,14 @@ def check_split(split: str) -> str:
     if split not in SPLITS:
         raise ParameterError(f"split: expected one of {', '.join(SPLITS)}, got {split!r}")
     return split
+
+
+def canonical_split(name: str) -> str:
+    """The split ("train", "held_out" or "all") that `name` or one of its aliases (`SPLIT_NAMES`:
+    heldout, held-out, test) means; ParameterError (a ValueError) listing the names otherwise."""
+    if not isinstance(name, str) or name not in SPLIT_NAMES:
+        raise ParameterError(f"split: expected one of {', '.join(SPLIT_NAMES)}, got {name!r}")
+    return SPLIT_NAMES[name]
 
 
 def split_digest(dataset_name: str, split: str, spec: SplitSpec, names: Iterable[str]) -> str:

@@ -14,7 +14,7 @@ and back) the band holds that material as well, and the read-out is no longer th
 
 It reads only the view and the planned path, which a controller on a printer has (the path is
 its plan, the view's third channel shows it): the env's `observe_bead` adds it to the
-observation, `baselines.flow_probe --along path` regresses the flow on it. Our own code, since
+observation, `studies.flow_probe --along path` regresses the flow on it. Our own code, since
 it is one small gather per env and step inside the jitted env step.
 """
 

@@ -26,8 +26,10 @@ Metrics: average_offset_mm, under_mm, over_mm (diwbench.envs.metrics), height_st
 
 Everything is pure and jit/vmap-able with static shapes; a batch is `jax.vmap(env.step)`.
 Resets draw a slice uniformly from the environment's split and a fresh flow-noise draw from
-the key; use `diwbench.envs.wrappers.wrap_for_training` (not Brax's AutoResetWrapper, which
-replays one cached first state) so that every episode gets a new slice.
+the key. `diwbench.envs.wrappers.wrap_for_training` auto-resets each finished env with a new
+slice and noise draw; under Brax's own AutoResetWrapper (`brax.envs.create`, `ppo.train`
+without a `wrap_env_fn`), which restarts from one cached first state, the env refreshes that
+state every step so that each episode is fresh there too (`PrintEnv._fresh_brax_restart`).
 """
 
 from __future__ import annotations
@@ -50,8 +52,8 @@ from diwbench.envs.observation import PIXELS_KEY, STATE_KEY, pixels_observation
 from diwbench.sim import gantry
 from diwbench.sim.config import SimConfig, _check_int
 from diwbench.sim.materials import _check_range
-from diwbench.sim.printing import volume_flow_mm3_s
 from diwbench.sim.measure import WIDTH_THRESHOLD_MM
+from diwbench.sim.printing import volume_flow_mm3_s
 from diwbench.sim.simulator import Simulator
 from diwbench.sim.state import SimState
 
@@ -65,6 +67,8 @@ BEAD_POINTS = len(bead_profile_lib.profile_distances_mm())
 """Values `observe_bead` adds to "state": the bead across the path at 12 distances behind the nozzle."""
 DEPOSIT_VIEWS = ("auto", "coverage", "height")
 """Choices of the view's deposit channel (PrintEnv's `deposit_view`)."""
+BRAX_FIRST_STATE, BRAX_FIRST_OBS = "first_pipeline_state", "first_obs"
+"""The state.info keys of the first state that Brax's AutoResetWrapper restarts episodes from."""
 
 
 @struct.dataclass
@@ -303,7 +307,24 @@ class PrintEnv(Env):
     def step(self, state: State, action: jax.Array) -> State:
         """One control step (see the module docstring); done envs stay done and do not move."""
         noise_state, factor = self.noise_params.step(state.pipeline_state.noise, STEP_MM)
-        return self._step(state, action, noise_state, factor)
+        return self._fresh_brax_restart(self._step(state, action, noise_state, factor))
+
+    def _fresh_brax_restart(self, state: State) -> State:
+        """Brax's `AutoResetWrapper` (which `brax.envs.create` and `ppo.train` without a
+        `wrap_env_fn` put around an env) restarts a finished env from the state it cached at the
+        first reset, state.info["first_pipeline_state"] and ["first_obs"]: every episode would
+        reprint the first slice under the same noise. Where those keys are present, each step
+        stores a fresh reset there (a slice and noise draw of its own, keyed by the episode's key
+        and step count), so that the wrapper's restart is a new episode, as `reset` would draw
+        it. The reset is computed on every step (under vmap a branch would compute it anyway),
+        so this path costs about a reset per step; `diwbench.envs.wrappers.wrap_for_training`
+        resets only the envs that finished and is the faster choice for training."""
+        if BRAX_FIRST_STATE not in state.info:
+            return state
+        ps: PrintState = state.pipeline_state
+        fresh = self.reset(jax.random.fold_in(ps.key, ps.steps))
+        info = {**state.info, BRAX_FIRST_STATE: fresh.pipeline_state, BRAX_FIRST_OBS: fresh.obs}
+        return state.replace(info=info)
 
     def step_with_flow(self, state: State, action: jax.Array, flow_factor) -> State:
         """`step` with the step's flow factor given (a multiple of the nominal flow, () >= 0)

@@ -97,9 +97,9 @@ class ResidualActionWrapper(Wrapper):
     """The wrapped env steps with clip(center + scale * action, -1, 1): a policy acting through
     it gives corrections to the action `center` (action_size,), in the env's normalised units,
     and an action of 0 reproduces the controller that commands `center`. `center` is a fixed
-    action (for a print env: the path planner at its calibrated speed; baselines.path_planner)
+    action (for a print env: the path planner at its calibrated speed; diwbench.control.planner)
     or a controller `center(obs) -> (action_size,)` of the env's current observation (the one
-    the policy acted on; e.g. baselines.flow_estimate). `scale` (action_size,) in [0, 1],
+    the policy acted on; e.g. diwbench.control.flow_estimate). `scale` (action_size,) in [0, 1],
     default 1, is how far each channel's correction reaches: 0 keeps that channel at `center`
     whatever the policy outputs (e.g. a speed-only policy)."""
 

@@ -7,7 +7,7 @@ Run time (JAX, reads only the shipped ``flow_noise.json``)::
     state = params.init(key)                          # FlowNoiseState, travel 0
     state, factor = params.step(state)                # factor for this 0.315 mm control step
 
-Offline: ``python -m diwbench.noise.fit`` refits ``flow_noise.json``. See docs/flow_noise.md.
+Offline: ``diwbench noise-fit`` fits the model anew (to a file of the user's). See docs/flow_noise.md.
 """
 
 from diwbench.noise.model import (

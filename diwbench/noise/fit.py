@@ -1,7 +1,10 @@
-"""Fit the flow-noise model to measured bead widths (offline) and write ``flow_noise.json``.
+"""Fit the flow-noise model to measured bead widths (offline), as ``flow_noise.json``.
 
-    python -m diwbench.noise.fit [--csv PATH] [--order 3] [--out diwbench/noise/flow_noise.json]
-                                 [--json] [--png PLOT]
+    diwbench noise-fit [--csv PATH] [--order 3] [--out FILE] [--json [FILE]] [--png PLOT]
+
+The fit shipped with the package (``diwbench/noise/flow_noise.json``) is the benchmark's frozen
+data: the command writes to ``--out``, by default ``flow_noise.json`` in the user cache
+(``~/.cache/diwbench``), and `diwbench.noise.load_flow_noise(path)` loads such a file.
 
 Input: a CSV with columns ``print,sample,width_px`` (P repeated prints x S fixed sample locations
 along one exemplar path, widths in camera pixels). Default: ``$DIWBENCH_SHARED_DATA`` or
@@ -26,13 +29,11 @@ Treatment of the prints (see docs/flow_noise.md):
 
 from __future__ import annotations
 
-import argparse
 import csv
 import datetime as _dt
 import hashlib
 import json
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -57,7 +58,13 @@ BAND_EDGES = (0.0, 1.0 / 30.0, 1.0 / 10.0, 1.0 / 4.0, 0.5)
 10-30, 4-10 and 2-4 samples."""
 COLUMNS = ("print", "sample", "width_px")
 CSV_NAME = "measured_widths.csv"
-DEFAULT_OUT = Path(__file__).resolve().parent / "flow_noise.json"
+
+
+def default_out_path() -> Path:
+    """Where `diwbench noise-fit` writes by default: flow_noise.json in the user cache."""
+    from diwbench.user_files import user_cache_dir
+
+    return user_cache_dir() / "flow_noise.json"
 
 
 def default_csv_path() -> Path:
@@ -328,63 +335,3 @@ def plot(json_path: str | Path, widths: np.ndarray, png: str | Path, check: dict
     Path(png).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=110)
     plt.close(fig)
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m diwbench.noise.fit", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--csv", type=Path, default=None, help="measured widths CSV (default: shared data)")
-    ap.add_argument("--order", type=int, default=DEFAULT_ORDER, help="AR order (default 3)")
-    ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="coefficient JSON to write")
-    ap.add_argument("--reference-px", type=float, default=REFERENCE_PX, help="intended width, px")
-    ap.add_argument("--white-ratio", type=float, default=WHITE_RATIO, help="white std / residual std")
-    ap.add_argument("--sample-spacing-mm", type=float, default=SAMPLE_SPACING_MM, help="mm between samples")
-    ap.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
-    ap.add_argument("--png", type=Path, default=None, help="write a comparison figure")
-    args = ap.parse_args(argv)
-    csv_path = args.csv if args.csv is not None else default_csv_path()
-    if not csv_path.is_file():
-        ap.error(f"CSV not found: {csv_path} (pass --csv or set DIWBENCH_SHARED_DATA)")
-    try:
-        out = fit_csv(
-            csv_path,
-            order=args.order,
-            reference_px=args.reference_px,
-            white_ratio=args.white_ratio,
-            sample_spacing_mm=args.sample_spacing_mm,
-        )
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
-    check = synthetic_check(args.out)
-    if args.png is not None:
-        plot(args.out, read_widths(csv_path), args.png, check)
-    meas = out["measured"]
-    summary = {
-        "out": str(args.out),
-        "source": out["source"],
-        "order": out["method"]["order"],
-        "ar": out["ar"],
-        "residual_std": out["residual_std"],
-        "white_std": out["white_std"],
-        "gain": out["gain"],
-        "measured_relative_std": meas["relative_std"],
-        "measured_std_px": meas["std_px"],
-        "measured_std_um": meas["std_um"],
-        "measured_band_fractions": meas["band_fractions"],
-        "synthetic_relative_std": check["relative_std"],
-        "synthetic_band_fractions": check["band_fractions"],
-        "png": None if args.png is None else str(args.png),
-    }
-    if args.json:
-        print(json.dumps(summary, indent=1))
-    else:
-        print(f"wrote {args.out}: AR({out['method']['order']}) {np.round(out['ar'], 4).tolist()}, "
-              f"measured relative std {meas['relative_std']:.4f} ({meas['std_um']:.0f} um), "
-              f"synthetic {check['relative_std']:.4f}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -52,7 +52,7 @@ __all__ = [
 ]
 
 DEFAULT_JSON = Path(__file__).resolve().parent / "flow_noise.json"
-"""The shipped fit (``python -m diwbench.noise.fit`` writes it)."""
+"""The shipped fit: frozen data of the benchmark (`diwbench noise-fit` writes a new fit elsewhere)."""
 
 STEP_MM = 0.315
 """Nozzle travel of one control step of the study's environment, mm."""

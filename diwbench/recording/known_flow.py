@@ -26,7 +26,7 @@ CASES = {
 def write_known_flow_log(name: str, path: str, steps: int = 40) -> int:
     """Write case `name` of CASES to `path`; returns its steps."""
     import diwbench
-    from baselines import calibration, path_planner
+    from diwbench.control import calibration, planner
     from diwbench.recording.mismatch import run_clock
     from diwbench.recording.simulated import record_with_flow
 
@@ -34,7 +34,7 @@ def write_known_flow_log(name: str, path: str, steps: int = 40) -> int:
         raise ValueError(f"known-flow case must be one of {list(CASES)}, got {name!r}")
     task, flow = CASES[name]
     env = diwbench.make(task)
-    a = np.asarray(path_planner.action_for(calibration.speed_for(env), 0.0))
+    a = np.asarray(planner.action_for(calibration.speed_for(env), 0.0))
     actions = np.repeat(a[None], steps, axis=0)
     elapsed, _ = run_clock(env, 0, actions)
     return record_with_flow(path, env, 0, actions, flow(elapsed, np.arange(steps)), task=task, policy="baseline")

@@ -153,7 +153,7 @@ flow_drift. on_replay(done, total) reports progress. A log that its nominal repl
         env, index = env_for_log(log, "off" if noise_free else "seed")
     else:
         index = int(log.metadata.get("slice", 0))
-    from diwbench.evaluate import episode_keys
+    from diwbench.evaluation.rollout import episode_keys
 
     seed = log.metadata.get("seed", 0) if isinstance(log.metadata.get("seed"), int) else 0
     key = episode_keys(jax.random.PRNGKey(seed), [index])[0]

@@ -74,7 +74,7 @@ def replay_log(log: PrintLog, *, noise: str = "seed", env=None) -> dict[str, Any
     seed = log.metadata.get("seed", 0) if noise == "seed" else 0
     if not isinstance(seed, int):
         raise PrintLogError(f"{log.path}: metadata seed must be an integer, got {seed!r}")
-    from diwbench.evaluate import episode_keys
+    from diwbench.evaluation.rollout import episode_keys
 
     key = episode_keys(jax.random.PRNGKey(seed), [index])[0]
     fields, metrics = rollout(env, key, index, log.action)

@@ -4,7 +4,7 @@
     write_simulated_log("logs/outline-3.mcap", env, res, 0, task="Outline-v0", seed=0, policy="baseline")
 
 `diwbench run --log OUT.mcap` does both. The episode's key is `fold_in(PRNGKey(seed), slice)`
-(`diwbench.evaluate.episode_keys`), recorded with the seed, so `replay_log` can print the same
+(`diwbench.evaluation.rollout.episode_keys`), recorded with the seed, so `replay_log` can print the same
 commands under the same flow noise.
 """
 
@@ -113,7 +113,7 @@ def record_with_flow(path: str | os.PathLike, env, slice_index: int, actions, fl
     the actions (T, 2) open loop, and log it as a recording: a print whose physics is known, to
     check `diwbench mismatch` against (the log's flow_factor is the truth). The print stops at
     the route's end or after T steps; returns the steps written."""
-    from diwbench.evaluate import episode_keys
+    from diwbench.evaluation.rollout import episode_keys
 
     actions = np.asarray(actions, np.float32)
     factors = np.asarray(flow_factor, np.float32)

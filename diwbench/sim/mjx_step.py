@@ -15,10 +15,10 @@ from __future__ import annotations
 
 from mujoco import mjx
 
-from diwbench.sim import mjx_compat
-
 # Not re-exported by mujoco.mjx; the equivalence test guards this use.
 from mujoco.mjx._src.smooth import solve_m
+
+from diwbench.sim import mjx_compat
 
 mjx_compat.apply()  # linear-time tracing of MJX's body groups (see mjx_compat)
 

@@ -25,7 +25,8 @@ import jax.numpy as jnp
 import mujoco
 from mujoco import mjx
 
-from diwbench.sim import collision, emitter, gantry, heightfield as hf, neighbors, pbf
+from diwbench.sim import collision, emitter, gantry, neighbors, pbf
+from diwbench.sim import heightfield as hf
 from diwbench.sim.config import SimConfig
 from diwbench.sim.mjx_step import step_fn
 from diwbench.sim.nozzle import nozzle_sdf

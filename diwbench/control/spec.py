@@ -1,0 +1,140 @@
+"""Controllers by name, for the command-line tools (`diwbench run --policy`, `diwbench evaluate`,
+`diwbench compare`): each POLICY string gives a batched policy_fn(obs, key) -> actions.
+
+    baseline | planner            the calibrated path planner (diwbench.control.planner)
+    constant:SPEED_MM_S,OFFSET_MM a constant command
+    width-feedback[:GAIN]         the width-feedback reference (diwbench.control.width_feedback)
+    width-integral[:GAIN]         its integral form, which reads the last action (needs the env's
+                                  observe_action; `needed_overrides` says so to the tools)
+    width-integral-path[:GAIN]    the integral form reading the width across the path (the env's
+                                  observe_bead profile) instead of view columns
+    flow-estimate[:GAIN]          the speed set by the flow factor estimated from the bead's
+                                  cross-section and the speeds that laid it
+                                  (diwbench.control.flow_estimate; with --env bead_mask_overlap=true
+                                  it skips the points that read two beads and prints at its centre
+                                  speed where none is left)
+    DIR | BUNDLE                  a PPO run directory (`diwbench train`, `python -m
+                                  baselines.brax_ppo`), or its exported policy file
+                                  (`diwbench export`, diwbench.control.bundle)
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Callable
+
+POLICY_HELP = ("baseline | constant:SPEED,OFFSET | width-feedback[:GAIN] | width-integral[:GAIN] "
+               "| width-integral-path[:GAIN] | flow-estimate[:GAIN] | CHECKPOINT_DIR | POLICY_BUNDLE")
+
+
+def is_checkpoint(text: str) -> bool:
+    """True if the POLICY string names a PPO run directory or an exported policy bundle file."""
+    from diwbench.control import bundle as policy_bundle
+
+    return os.path.isdir(text) or policy_bundle.is_bundle(text)
+
+
+def needed_overrides(policies: list[str]) -> dict[str, Any]:
+    """The `diwbench.make` overrides that the POLICY strings need of their env (the integral
+    width feedback reads the observed last action: observe_action=True; the flow estimate its
+    `ENV_OVERRIDES`)."""
+    out = {}
+    if any(_is_named(p, "width-integral") for p in policies):
+        out["observe_action"] = True
+    if any(_is_named(p, "width-integral-path") for p in policies):
+        out.update(observe_action=True, observe_bead=True)
+    if any(_is_named(p, "flow-estimate") for p in policies):
+        from diwbench.control.flow_estimate import ENV_OVERRIDES
+
+        out.update(ENV_OVERRIDES)
+    return out
+
+
+def checkpoint_overrides(policies: list[str]) -> dict[str, Any]:
+    """The `diwbench.make` overrides (less the split) that the checkpoints among `policies` were
+    trained with; {} for none; ValueError naming both if two checkpoints differ."""
+    from diwbench.control.checkpoint import find_run_config, run_env_overrides
+
+    found = {text: run_env_overrides(find_run_config(text)) for text in policies if is_checkpoint(text)}
+    if len({repr(sorted(o.items())) for o in found.values()}) > 1:
+        raise ValueError(f"the checkpoints were trained with different env overrides: {found}; pass --env")
+    return next(iter(found.values()), {})
+
+
+def env_overrides_for(policies: list[str], given: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The env overrides to print `policies` with: `given` (None: those of a checkpoint among
+    them, `checkpoint_overrides`), plus what a named controller needs (`needed_overrides`)."""
+    base = checkpoint_overrides(policies) if given is None else dict(given)
+    return {**needed_overrides(policies), **base}
+
+
+def _is_named(text: str, name: str) -> bool:
+    """True if the POLICY string is `name` or `name:ARGS`."""
+    return text == name or text.startswith(name + ":")
+
+
+def _gain(text: str, default: float) -> float:
+    if ":" not in text:
+        return default
+    name, value = text.split(":", 1)
+    try:
+        return float(value)
+    except ValueError:
+        raise ValueError(f"policy {text!r}: expected {name}:GAIN, e.g. {name}:0.5") from None
+
+
+def constant_command(text: str) -> tuple[float, float]:
+    """(speed mm/s, offset mm) of a "constant:SPEED_MM_S,OFFSET_MM" string; ValueError naming it otherwise."""
+    try:
+        speed, offset = (float(x) for x in text[len("constant:"):].split(","))
+    except ValueError:
+        raise ValueError(f"policy {text!r}: expected constant:SPEED_MM_S,OFFSET_MM, e.g. constant:1.0,0.0") from None
+    return speed, offset
+
+
+def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
+    """(policy_fn(obs, key) -> actions, a JSON-ready description) for a POLICY string; ValueError
+    naming the string and the accepted forms otherwise."""
+    from diwbench.control import planner
+
+    if text in ("baseline", "planner"):
+        return planner.make_policy(env), {"policy": "baseline"}
+    if text.startswith("constant:"):
+        speed, offset = constant_command(text)
+        return planner.constant_policy(speed, offset), {"policy": "constant", "speed_mm_s": speed, "offset_mm": offset}
+    if _is_named(text, "width-feedback"):
+        from diwbench.control import width_feedback
+
+        gain = _gain(text, width_feedback.DEFAULT_GAIN)
+        return width_feedback.make_policy(env, gain), {"policy": "width-feedback", "gain": gain}
+    if _is_named(text, "width-integral"):
+        from diwbench.control import width_feedback
+
+        gain = _gain(text, width_feedback.DEFAULT_INTEGRAL_GAIN)
+        return width_feedback.make_integral_policy(env, gain), {"policy": "width-integral", "gain": gain}
+    if _is_named(text, "width-integral-path"):
+        from diwbench.control import width_feedback
+
+        gain = _gain(text, width_feedback.DEFAULT_INTEGRAL_GAIN)
+        return width_feedback.make_path_integral_policy(env, gain), {"policy": "width-integral-path", "gain": gain}
+    if _is_named(text, "flow-estimate"):
+        from diwbench.control import flow_estimate
+
+        gain = _gain(text, flow_estimate.DEFAULT_GAIN)
+        rec = flow_estimate.centre_record(env, gain)
+        return flow_estimate.from_record(rec), {"policy": "flow-estimate", "gain": gain,
+                                                "centre_factor": flow_estimate.DEFAULT_CENTRE_FACTOR,
+                                                "fallback": rec["fallback"]}
+    if is_checkpoint(text):
+        import jax
+
+        from diwbench.control.checkpoint import load_policy
+
+        policy = load_policy(text)  # deterministic: the key does not change its actions
+        policy.check_env(env)
+        key0 = jax.random.PRNGKey(0)
+        return ((lambda obs, key=None: policy.batched(obs, key0 if key is None else key)),
+                {"policy": "checkpoint", "checkpoint": os.path.abspath(text)})
+    raise ValueError(f"policy {text!r}: expected baseline, constant:SPEED,OFFSET, width-feedback[:GAIN], "
+                     "width-integral[:GAIN], width-integral-path[:GAIN], flow-estimate[:GAIN], an existing "
+                     "checkpoint directory or a policy bundle file")
