@@ -1,15 +1,16 @@
 # Quick start: `make demo` (simulate the built-in square, write out/demo/) and `make test`.
-# Each target creates .venv and installs the package into it on first use.
+# Each target creates .venv and installs the package into it on first use. `make test-fast` is
+# the suite less the tests marked slow (under 2 minutes on 2 cores); `make lint` runs ruff.
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: demo test bench-sim proof clean
+.PHONY: demo test test-fast lint bench-sim proof clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q -e '.[test,lint]'
 	touch $@
 
 demo: $(VENV)/.installed
@@ -21,8 +22,14 @@ TEST_WORKERS ?= 2
 test: $(VENV)/.installed
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
+test-fast: $(VENV)/.installed
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not slow"
+
+lint: $(VENV)/.installed
+	$(PY) -m ruff check diwbench baselines studies tests
+
 bench-sim: $(VENV)/.installed
-	$(PY) -m diwbench.bench sim --json out/bench_sim.json
+	$(PY) -m diwbench bench sim --json out/bench_sim.json
 
 # The PPO proof run of docs/results.md on the local GPU(s): train TASK for 4M steps, evaluate on
 # the held-out slices against the path planner, time the policy. Run dir: runs/$(TASK)-proof.
@@ -33,10 +40,10 @@ PPO_ARGS ?=
 proof: $(VENV)/.installed
 	$(PY) -m baselines.brax_ppo --task $(TASK) --num-envs 1024 --anneal-segments 2 --epochs-per-segment 1 \
 		--out $(RUN) --json $(RUN)/train_summary.json $(PPO_ARGS)
-	$(PY) -m baselines.brax_ppo export --checkpoint $(RUN) --json $(RUN)/policy.json
+	$(PY) -m diwbench export --checkpoint $(RUN) --json $(RUN)/policy.json
 	$(PY) -m baselines.brax_ppo eval --checkpoint $(RUN) --split heldout \
 		--json $(RUN)/eval_heldout.json --png $(RUN)/eval_heldout.png
-	$(PY) -m diwbench.bench policy --checkpoint $(RUN) --json $(RUN)/latency.json
+	$(PY) -m diwbench bench policy --checkpoint $(RUN) --json $(RUN)/latency.json
 
 clean:
 	rm -rf $(VENV) out

@@ -21,8 +21,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="batch sizes (default: 1024 on GPU, 4 on CPU)")
     parser.add_argument("--unroll", type=int, default=16, help="steps per timed call (default 16)")
     parser.add_argument("--repeats", type=int, default=3, help="timed calls per batch size (median)")
-    parser.add_argument("--override", nargs="*", default=[], metavar="KEY=VALUE",
-                        help="task overrides, e.g. substeps=8 pool_size=512 (numbers parsed)")
+    from diwbench.cli.arguments import env_override
+
+    parser.add_argument("--env", "--override", type=env_override, action="append", default=[], metavar="KEY=VALUE",
+                        dest="env", help="a task override for diwbench.make (JSON value), repeatable: --env substeps=8 "
+                                         "--env pool_size=512")
     parser.add_argument("--breakdown", action="store_true",
                         help="also time the parts of one control step (first batch size only)")
 
@@ -38,9 +41,7 @@ def run(args: argparse.Namespace) -> dict:
     console = Console(stderr=True)
     gpu = jax.devices()[0].platform != "cpu"
     batches = args.envs or ([1024] if gpu else [4])
-    from diwbench.registry import parse_override
-
-    env = diwbench.make(args.task, **dict(parse_override(item) for item in args.override))
+    env = diwbench.make(args.task, **dict(args.env))
     wrapped = wrap_for_training(env, episode_length=env.episode_limit)
     info = device_info()
     cells = []

@@ -1,7 +1,7 @@
 """`diwbench log`: what a print log (MCAP) holds, also one whose writer was killed.
 
-    diwbench log logs/outline-tiny-noisy-s3.mcap
-    diwbench log logs/outline-tiny-noisy-s3.mcap --json
+    diwbench log logs/outline-tiny-noisy-slice0-s3.mcap
+    diwbench log logs/outline-tiny-noisy-slice0-s3.mcap --json
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """`diwbench replay`: print a log's recorded commands again in the simulator, and show where the
 recording and the simulation differ (per step: nozzle position, the view's deposit, flow).
 
-    diwbench replay logs/outline-tiny-noisy-s3.mcap --png out/replay.png --json
+    diwbench replay logs/outline-tiny-noisy-slice0-s3.mcap --png out/replay.png --json
     diwbench replay printer.mcap --noise off      # nominal flow, for a log whose flow is unknown
 """
 

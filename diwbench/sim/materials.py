@@ -16,7 +16,8 @@ class Material:
     Attributes:
       name: preset name.
       viscosity_pa_s: dynamic viscosity (Pa s). Sets the heightfield's thin-film spreading rate
-        (mobility h^3 / (3 mu)) and the particles' XSPH smoothing.
+        (mobility h^3 / (3 mu)); the particles in flight do not depend on it (their motion is
+        set by gravity, contacts and the PBF density projection).
       yield_stress_pa: Bingham yield stress (Pa). The film flows only where the gravity-driven
         shear stress at its base, rho g h |grad h|, exceeds it: pastes stop, inks keep flowing.
       density_g_mm3: mass density (g/mm^3); 1.2e-3 is a typical filled ink.
