@@ -97,6 +97,7 @@ def test_network_is_mnih_2015():
     assert sorted(s.shape for s in jax.tree_util.tree_leaves(vshapes) if s.ndim == 2) == sorted([(3136, 512), (512, 1)])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("std", [0.3, 1.0])
 def test_initial_action_noise_is_the_configured_std(std):
     """The default Gaussian policy starts with the configured, state-independent std."""
@@ -192,6 +193,7 @@ def test_residual_action_scale_limits_each_channel():
     assert ppo_cli.parse_args(["--task", "x", "--action-scale", "1,0"])[1].action_scale == (1.0, 0.0)
 
 
+@pytest.mark.slow
 def test_speed_only_run_never_moves_the_offset(tmp_path):
     """--action-scale 1,0: the run records the scale and its loaded policy keeps the offset channel
     at the centre, whatever it sees."""
@@ -226,6 +228,7 @@ class FakeStateEnv(FakePixelEnv):
         return {"pixels/view": jnp.zeros((self.size, self.size, 3), jnp.float32), "state": target.astype(jnp.float32)}
 
 
+@pytest.mark.slow
 def test_a_state_vector_reaches_both_networks_and_the_loaded_policy(tmp_path):
     """An env that observes a "state" vector (observe_action) gets networks that read it: the
     loaded policy's action changes with the vector alone."""
@@ -355,6 +358,7 @@ def tiny_run(tmp_path_factory):
     return os.path.join(base, "run"), cfg, summary, params
 
 
+@pytest.mark.slow
 def test_tiny_training_run_dir(tiny_run):
     out, cfg, summary, _ = tiny_run
     assert summary["total_steps"] == 128 and summary["devices"] == jax.local_device_count()
@@ -378,6 +382,7 @@ def test_tiny_training_run_dir(tiny_run):
     assert summary["checkpoint"].startswith(os.path.join(out, "checkpoints"))
 
 
+@pytest.mark.slow
 def test_tiny_checkpoint_loads_to_the_trained_actions(tiny_run):
     from brax.training.agents.ppo import networks as ppo_networks
 
@@ -412,6 +417,7 @@ def test_policy_actions_are_clipped_to_the_action_box():
     np.testing.assert_allclose(np.asarray(batch), [[1.0, -0.5]] * 3)
 
 
+@pytest.mark.slow
 def test_tiny_eval_two_slices(tiny_run, tmp_path):
     from diwbench.control.planner import constant_policy
 
@@ -437,6 +443,7 @@ def test_tiny_eval_two_slices(tiny_run, tmp_path):
     json.dumps(json_safe(res), allow_nan=False)
 
 
+@pytest.mark.slow
 def test_policy_latency_benchmark(tiny_run):
     from diwbench.bench import BENCHMARKS
     from diwbench.bench import policy as bench_policy
@@ -455,6 +462,7 @@ def _dir_bytes(path: str) -> int:
     return sum(os.path.getsize(os.path.join(r, f)) for r, _, fs in os.walk(path) for f in fs)
 
 
+@pytest.mark.slow
 def test_exported_bundle_acts_as_the_run(tiny_run, tmp_path):
     """One file that loads to the run's actions, config and step, and does without the value
     network; every tool that takes a run takes it."""
@@ -500,6 +508,7 @@ def test_exported_bundle_acts_as_the_run(tiny_run, tmp_path):
     os.remove(default["bundle"])
 
 
+@pytest.mark.slow
 def test_bundle_errors_name_the_file(tiny_run, tmp_path):
     import io
     import tarfile
@@ -595,6 +604,7 @@ def _two_device_script(out: str) -> str:
     return code
 
 
+@pytest.mark.slow
 def test_two_devices_and_resume(tmp_path):
     out = str(tmp_path / "run")
     env = {**os.environ, "JAX_PLATFORMS": "cpu",

@@ -26,6 +26,7 @@ def test_source_locations_name_our_lines():
     assert any(v["opcode"] == "sort" for v in locs.values())
 
 
+@pytest.mark.slow
 def test_profile_attributes_time_to_the_sort(tmp_path):
     x = jax.random.uniform(jax.random.PRNGKey(0), (256, 4096))
     compiled = jax.jit(_work).lower(x).compile()
@@ -62,6 +63,7 @@ def test_missing_trace_is_a_clear_error(tmp_path):
         kp.kernel_profile(None, lambda: None, str(tmp_path), calls=0)
 
 
+@pytest.mark.slow
 def test_bench_sim_writes_its_kernel_profile(tmp_path, monkeypatch):
     """`python -m diwbench.bench sim --profile DIR` keeps the by-source table in its JSON."""
     import json

@@ -4,9 +4,12 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from diwbench.cli import main
 
 
+@pytest.mark.slow
 def test_demo_writes_png_and_summary(tmp_path):
     out = tmp_path / "demo"
     rc = main(["demo", "--out", str(out), "--json", str(tmp_path / "s.json"), "--side", "3",

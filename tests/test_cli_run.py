@@ -7,6 +7,7 @@ import pytest
 from diwbench.cli import main
 
 
+@pytest.mark.slow
 def test_run_writes_metrics_png_and_video(tmp_path):
     out = tmp_path / "run.json"
     rc = main(["run", "--task", "Outline-Tiny-v0", "--policy", "constant:1.0,0.05", "--slice", "1",
@@ -24,6 +25,7 @@ def test_run_writes_metrics_png_and_video(tmp_path):
     assert (tmp_path / "run.gif").stat().st_size > 1_000
 
 
+@pytest.mark.slow
 def test_run_makes_the_env_that_the_integral_controller_needs(tmp_path):
     """width-integral reads the last action: `run` builds the env with observe_action itself."""
     out = tmp_path / "run.json"

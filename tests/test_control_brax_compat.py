@@ -62,6 +62,7 @@ def test_apply_is_idempotent_and_defines_the_function():
     assert not brax_compat.needs_device_put_replicated()
 
 
+@pytest.mark.slow
 def test_device_put_replicated_two_devices_in_pmap():
     """Over two (forced host) devices: one slice per device, and brax's own helper works."""
     code = textwrap.dedent("""

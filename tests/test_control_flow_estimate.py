@@ -109,6 +109,7 @@ def test_bad_input_names_what_is_missing():
         parse_policy("flow-estimate:fast", None)
 
 
+@pytest.mark.slow
 def test_law_by_name_on_the_env_the_tools_make():
     """The tools add the law's env overrides; after a reset (no bead yet) it holds the planned speed."""
     import jax
@@ -194,6 +195,7 @@ def test_residual_wrapper_adds_the_policy_to_the_laws_action_on_the_same_observa
     assert received[1] == 0.0  # the offset channel's scale is 0
 
 
+@pytest.mark.slow
 def test_ppo_run_centred_on_the_law_records_it_and_its_policy_applies_it(tmp_path, monkeypatch):
     import json
     import os

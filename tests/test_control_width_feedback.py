@@ -72,6 +72,7 @@ def test_bad_settings_and_tasks_are_refused():
         pol({"pixels/view": np.zeros((2, 64, 64, 3), np.float32)})
 
 
+@pytest.mark.slow
 def test_compare_pairs_the_noise_draws(tmp_path):
     """A controller against itself differs by exactly 0 on every slice (same noise per slice);
     gain 0 is the planner."""
@@ -94,6 +95,7 @@ def test_compare_bad_input_is_one_line_error(capsys):
     assert "existing checkpoint directory" in " ".join(err.split()) and "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_compare_over_seeds_pairs_each_draw_and_pools_them(tmp_path, capsys):
     """--seeds: a controller against itself ties on every slice of every seed; the seeds draw
     different noise (the planner's offsets differ); the pooled test covers every pair."""

@@ -35,6 +35,7 @@ def test_order_independent_and_pinned():
     assert assign_splits(KEYS, SplitSpec(0.25, salt="other")) != a
 
 
+@pytest.mark.slow
 def test_stable_across_processes():
     code = (
         "import json; from diwbench.data import assign_splits, SplitSpec;"

@@ -270,6 +270,7 @@ def test_pixels_observation_dict():
     assert obs[STATE_KEY].shape == (3,) and obs[STATE_KEY].dtype == jnp.float32
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("with_state", [False, True])
 def test_brax_vision_ppo_networks_take_the_dict(with_state):
     from brax.training.acme import running_statistics, specs

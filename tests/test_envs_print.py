@@ -47,6 +47,7 @@ def baseline_and_max_speed():
     return print_slices(e, policy, [0, 0], jax.random.PRNGKey(3))
 
 
+@pytest.mark.slow
 def test_baseline_run_of_the_square_gives_a_finite_offset_and_finishes():
     res = baseline_and_max_speed()
     assert res["done"].all()
@@ -57,6 +58,7 @@ def test_baseline_run_of_the_square_gives_a_finite_offset_and_finishes():
     assert res["steps"][0] == int(np.ceil(7.6 / 0.315))
 
 
+@pytest.mark.slow
 def test_mean_speed_is_the_commanded_speed_of_each_print():
     res = baseline_and_max_speed()
     planned = path_planner.calibration.speed_for(env())
@@ -76,6 +78,7 @@ def test_reward_deltas_sum_to_the_final_score():
     assert res["return"][0] > res["return"][1]  # the calibrated bead covers more target
 
 
+@pytest.mark.slow
 def test_observation_turns_a_path_heading_plus_y_horizontal_and_masks_the_centre():
     e = env()
     reset, _ = jit_fns()
@@ -111,6 +114,7 @@ def test_observation_turns_a_path_heading_plus_y_horizontal_and_masks_the_centre
     assert height[42, lo - 8:lo].min() > 0.5 and height[42, hi:].max() == 0.0
 
 
+@pytest.mark.slow
 def test_same_key_same_result_and_another_key_another_noise_draw():
     reset, step = jit_fns()
     a = path_planner.action_for(1.2, 0.1)
@@ -134,6 +138,7 @@ def wrapped_fns():
     return jax.jit(wrapped.reset), jax.jit(wrapped.step)
 
 
+@pytest.mark.slow
 def test_jit_and_vmap_on_four_envs():
     reset, step = wrapped_fns()
     st = reset(jax.random.split(jax.random.PRNGKey(0), 4))
@@ -146,6 +151,7 @@ def test_jit_and_vmap_on_four_envs():
     assert np.asarray(st.pipeline_state.slice_index).shape == (4,)
 
 
+@pytest.mark.slow
 def test_auto_reset_draws_a_fresh_slice_and_noise_per_episode():
     reset, step = wrapped_fns()
     n = 4
@@ -174,6 +180,7 @@ def _first_step_with_done(step_fns, truncate_after_one):
     return step(st, jnp.zeros((4, 2)))
 
 
+@pytest.mark.slow
 def test_auto_reset_of_a_gathered_group_equals_the_whole_batch_reset():
     group = wrap_for_training(env(), episode_length=2, max_resets=4)
     group_fns = (jax.jit(group.reset), jax.jit(group.step))
@@ -217,6 +224,7 @@ def test_unknown_task_and_bad_overrides_give_clear_errors():
         env().reset_to(jax.random.PRNGKey(0), 99)
 
 
+@pytest.mark.slow
 def test_deposit_view_shows_coverage_or_height_and_rejects_other_names():
     from diwbench.sim import heightfield as hf
 
@@ -245,6 +253,7 @@ def test_deposit_view_shows_coverage_or_height_and_rejects_other_names():
         diwbench.make(TASK, deposit_view="heights")
 
 
+@pytest.mark.slow
 def test_observe_action_adds_the_last_k_executed_actions_newest_first():
     from diwbench.envs.observation import STATE_KEY
 
@@ -286,6 +295,7 @@ def test_observe_action_adds_the_last_k_executed_actions_newest_first():
         diwbench.make(TASK, observe_bead=True, bead_mask_overlap="yes")
 
 
+@pytest.mark.slow
 def test_bead_mask_overlap_zeroes_the_read_out_where_the_path_returns_beside_its_own_bead():
     """A hairpin (out along x, back 0.6 mm above), the view's coverage channel all covered:
     every profile point reads the full +-0.5 mm band; with the mask, the points on the return

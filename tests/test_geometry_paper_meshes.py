@@ -19,6 +19,7 @@ pytestmark = pytest.mark.skipif(
 )
 
 
+@pytest.mark.slow
 def test_every_paper_row_slices_or_is_skipped_with_a_reason():
     with open(SHARED / "paper_slices.csv") as f:
         rows = list(csv.DictReader(f))

@@ -109,6 +109,7 @@ def test_band_fractions_discriminate():
     assert abs(nfit.band_powers(x).sum() - x.var()) < 1e-12  # Parseval
 
 
+@pytest.mark.slow
 def test_cli_fits_writes_json_and_plot(tmp_path, capsys):
     csv_path = _write_csv(tmp_path / "w.csv", _fake_widths())
     out, png = tmp_path / "fn.json", tmp_path / "fn.png"

@@ -136,6 +136,7 @@ def test_determinism_under_a_key(params):
     assert not np.allclose(np.asarray(a), np.asarray(c))
 
 
+@pytest.mark.slow
 def test_jit_and_vmap(params):
     key = jax.random.key(5)
     eager = np.asarray(sample_multiplier(params, key, N))
@@ -207,6 +208,7 @@ def test_amplitude_zero_is_exactly_one(params):
     assert float(f) == 1.0
 
 
+@pytest.mark.slow
 def test_random_sign_draws_both_signs(params, shipped):
     signed = params.configure(random_sign=True)
     keys = jax.random.split(jax.random.key(8), 8)

@@ -198,6 +198,7 @@ def test_travel_between_runs_is_lifted(tiny_env):
     assert all(abs(m.z - (z + profile.lift_mm)) < 1e-3 for m in crossings)
 
 
+@pytest.mark.slow
 def test_the_printer_log_replays_in_the_simulator(tiny_env, tmp_path):
     """The session's kinematics are the env's: the replay's nozzle follows the log's."""
     from diwbench.cli.print_cmd import open_loop_actions

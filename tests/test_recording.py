@@ -196,6 +196,7 @@ def sim_log(tmp_path_factory):
     return path, json.loads((folder / "run.json").read_text())
 
 
+@pytest.mark.slow
 def test_run_log_holds_the_print(sim_log):
     path, summary = sim_log
     log = read_print_log(path)
@@ -207,6 +208,7 @@ def test_run_log_holds_the_print(sim_log):
     assert log.metadata["seed"] == 3 and log.metadata["episode_key"] == "fold_in(PRNGKey(seed), slice)"
 
 
+@pytest.mark.slow
 def test_replay_reproduces_a_simulated_log_and_finds_a_changed_command(sim_log, tmp_path):
     import diwbench
     from diwbench.recording.replay import replay_log, replay_summary
@@ -227,6 +229,7 @@ def test_replay_reproduces_a_simulated_log_and_finds_a_changed_command(sim_log, 
     assert rep["nozzle_err_mm"][:k].max() < 1e-5 and rep["nozzle_err_mm"][k] > 0.2
 
 
+@pytest.mark.slow
 def test_replay_command_writes_json_and_png(sim_log, tmp_path):
     from diwbench.cli import main
 

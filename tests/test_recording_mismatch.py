@@ -43,6 +43,7 @@ def test_run_clock_restarts_at_each_run(setup):
     assert np.all(np.diff(elapsed[:k]) > 0)
 
 
+@pytest.mark.slow
 def test_pressure_build_up_is_named_and_fitted(setup, tmp_path):
     from diwbench.recording.mismatch import explain_mismatch
 
@@ -60,6 +61,7 @@ def test_pressure_build_up_is_named_and_fitted(setup, tmp_path):
     assert out["models"]["flow_drift"]["residual"] <= out["models"]["flow_gain"]["residual"] + 1e-9
 
 
+@pytest.mark.slow
 def test_a_flow_level_is_named_as_the_gain(setup, tmp_path):
     from diwbench.recording.mismatch import explain_mismatch
 
@@ -71,6 +73,7 @@ def test_a_flow_level_is_named_as_the_gain(setup, tmp_path):
     assert out["models"]["flow_gain"]["improvement"] > 0.7
 
 
+@pytest.mark.slow
 def test_no_model_is_named_when_the_flow_is_right(setup, tmp_path, capsys):
     """A recording at the nominal flow replays exactly: nothing to explain, and the CLI says so."""
     from diwbench.cli import main

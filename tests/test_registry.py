@@ -44,6 +44,7 @@ def test_the_spec_keys_are_documented():
     assert missing == [], f"tasks/README.md does not describe {missing}"
 
 
+@pytest.mark.slow
 def test_brax_create_restarts_each_episode_fresh():
     """`brax.envs.create` wraps the env in Brax's AutoResetWrapper, which would restart every
     episode from the first reset's cached state (the same slice, the same noise draw). The env
@@ -71,6 +72,7 @@ def test_brax_create_restarts_each_episode_fresh():
     assert int(state.pipeline_state.steps.max()) < 60  # a restarted episode counts from 0 again
 
 
+@pytest.mark.slow
 def test_an_env_outside_brax_wrappers_carries_no_reset_copy():
     env = diwbench.make("Outline-Tiny-v0")
     state = jax.jit(env.step)(jax.jit(env.reset)(jax.random.PRNGKey(0)), jnp.zeros(2))

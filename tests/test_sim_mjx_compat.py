@@ -54,6 +54,7 @@ def test_apply_is_installed_once_and_idempotent():
     assert original[0] is not mjx_compat.q_bodyid
 
 
+@pytest.mark.slow
 def test_the_traced_step_is_the_same_program_with_and_without_the_helpers(monkeypatch):
     import jax
     import jax.numpy as jnp

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from diwbench.sim.config import SimConfig
 from diwbench.sim.neighbors import dense_candidates, grid_candidates, pairs_within
@@ -49,6 +50,7 @@ def test_inactive_particles_are_never_candidates():
     assert np.all(cand[~np.asarray(active)] == CFG.pool_size)
 
 
+@pytest.mark.slow
 def test_compacted_lists_keep_every_pair_within_the_kernel():
     from diwbench.sim.neighbors import compact_candidates
 

@@ -16,6 +16,7 @@ from diwbench.sim.pbf import density
 from tests.sim_helpers import SMALL, print_line, small_sim
 
 
+@pytest.mark.slow
 def test_volume_is_conserved_over_a_full_print_of_the_square():
     cfg = SMALL.replace(bed_size_mm=7.0, bed_cells=190)
     result = run_demo(cfg, side_mm=3.0, settle_s=1.0)
@@ -26,6 +27,7 @@ def test_volume_is_conserved_over_a_full_print_of_the_square():
     assert np.sum(result.deposit) * cfg.cell_mm**2 == pytest.approx(s["emitted_volume_mm3"], rel=1e-3)
 
 
+@pytest.mark.slow
 def test_low_viscosity_spreading_conserves_volume():
     sim = small_sim(material="low")
     st = print_line(sim, (1.5, 3.0), (4.5, 3.0), 1.0, 0.12, settle_s=3.0)
@@ -59,6 +61,7 @@ def _check_constraints(sim, st, tol=2e-4):
     return int(n)
 
 
+@pytest.mark.slow
 def test_no_particle_inside_nozzle_or_under_surface_after_any_substep():
     sim = small_sim()
     cfg = sim.config
@@ -79,6 +82,7 @@ def test_no_particle_inside_nozzle_or_under_surface_after_any_substep():
     [(None, 2.0, 1.0), (None, 0.12, 0.2), (0.0, 0.5, 0.5)],
     ids=["max-pressure", "min-speed", "nozzle-at-plate"],
 )
+@pytest.mark.slow
 def test_no_nan_or_inf_under_extremes(tip_z, flow, feed):
     sim = small_sim()
     cfg = sim.config
@@ -127,6 +131,7 @@ def _pad(table, m):
     return MoveTable.concat(table, move_table(np.repeat(table.target[-1:], extra, 0), 1.0, 0.0, 0.0, 0.0))
 
 
+@pytest.mark.slow
 def test_bead_width_grows_with_pressure_and_shrinks_with_speed():
     sim = small_sim()
     widths, states = _batched_widths(sim, feeds=[1.0, 1.0, 2.0], flows=[0.08, 0.16, 0.16], settle_s=0.0)
@@ -135,6 +140,7 @@ def test_bead_width_grows_with_pressure_and_shrinks_with_speed():
     assert fast < high_flow * 0.9
 
 
+@pytest.mark.slow
 def test_low_viscosity_bead_is_wider_than_high_after_settling():
     out = {}
     for name in ("low", "high"):
@@ -145,6 +151,7 @@ def test_low_viscosity_bead_is_wider_than_high_after_settling():
     assert out["low"] > 1.15 * out["high"], out
 
 
+@pytest.mark.slow
 def test_pbf_holds_density_of_a_settled_blob():
     """A 10 x 10 x 4 blob of jittered particles settles under gravity in a 1 mm box (the bed's
     walls); the interior stays within 5% of the rest density, on average."""
@@ -191,6 +198,7 @@ def _dense_pbf_iteration(x, cfg):
     return x + h * np.sum((lam[:, None] + lam[None, :])[..., None] * grad, axis=1)
 
 
+@pytest.mark.slow
 def test_pbf_projection_matches_a_dense_all_pairs_reference():
     """One density iteration from the grid's candidate lists moves every particle of a
     compressed, jittered blob as the all-pairs float64 reference does (each axis on its own, so

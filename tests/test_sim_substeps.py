@@ -13,6 +13,7 @@ from diwbench.sim.measure import bead_widths
 from tests.sim_helpers import print_line, small_sim
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("feed", [0.3])
 def test_default_substeps_match_fine_reference(feed):
     out = {}

@@ -21,6 +21,7 @@ from tests.sim_helpers import SMALL, small_sim
 SHARED = Path(os.environ.get("DIWBENCH_SHARED_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
 
 
+@pytest.mark.slow
 def test_particle_step_equals_mjx_step():
     m = build_model(SimConfig(pool_size=32, bed_size_mm=4.0, bed_cells=64))
     mx = mjx.put_model(m)
@@ -91,6 +92,7 @@ def test_travel_passes_its_waypoints_at_rest_and_waits():
     assert float(gantry.plan_travel(start, way, 0.5, False, 2.0, 1.0).duration) == 0.0
 
 
+@pytest.mark.slow
 def test_move_with_a_travel_ends_at_its_last_point_and_checks_its_substeps():
     sim = small_sim()
     st = sim.init(jax.random.PRNGKey(0), (2.0, 3.0, sim.config.print_height_mm))
@@ -143,6 +145,7 @@ def test_default_nozzle_shape_fits_the_cad():
     assert fit["taper"] == pytest.approx(geom.taper, rel=0.02)
 
 
+@pytest.mark.slow
 def test_splat_spread_and_plow_conserve_volume():
     cfg = SMALL.replace(material="low")
     h = jnp.zeros((cfg.bed_cells, cfg.bed_cells))
@@ -161,6 +164,7 @@ def test_splat_spread_and_plow_conserve_volume():
     assert float(hf.sample(h, jnp.array([3.0, 3.0]), cfg.cell_mm)) > 0.5  # it was tall before
 
 
+@pytest.mark.slow
 def test_coarse_spreading_conserves_each_block_and_follows_the_fine_film():
     """The film stepped on the 2x coarser grid: volume kept, no negative cell, and the spread
     mound close to the one stepped on the heightfield's own grid."""
@@ -190,6 +194,7 @@ def test_coarse_spreading_conserves_each_block_and_follows_the_fine_film():
     assert float(coarse.max()) == pytest.approx(float(fine.max()), rel=0.05)
 
 
+@pytest.mark.slow
 def test_yield_stress_stops_a_paste_but_not_an_ink():
     h0 = jnp.zeros((SMALL.bed_cells, SMALL.bed_cells))
     # a mound about 0.2 mm high: 150 particles scattered over a 1 mm disc
@@ -209,6 +214,7 @@ def test_yield_stress_stops_a_paste_but_not_an_ink():
     assert moved["low"] > 0.1 * float(h0.sum())
 
 
+@pytest.mark.slow
 def test_same_key_same_result_and_vmap_matches_single():
     sim = small_sim()
     z = sim.config.print_height_mm

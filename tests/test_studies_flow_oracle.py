@@ -12,6 +12,7 @@ from diwbench.control.planner import speed_action
 from studies import flow_oracle
 
 
+@pytest.mark.slow
 def test_the_oracle_commands_the_speed_times_this_steps_flow_factor():
     env = diwbench.make("Outline-Tiny-Noisy-v0")
     oracle = FlowOracleEnv(env, 1.2)
@@ -31,6 +32,7 @@ def test_the_oracle_commands_the_speed_times_this_steps_flow_factor():
         FlowOracleEnv(env, 3.0)
 
 
+@pytest.mark.slow
 def test_a_delayed_oracle_commands_the_speed_times_the_factor_k_steps_back():
     env = diwbench.make("Outline-Tiny-Noisy-v0")
     oracle = FlowOracleEnv(env, 1.2, delay_steps=2)
@@ -49,6 +51,7 @@ def test_a_delayed_oracle_commands_the_speed_times_the_factor_k_steps_back():
             FlowOracleEnv(env, 1.2, delay_steps=bad)
 
 
+@pytest.mark.slow
 def test_cli_pairs_the_oracle_with_the_planner_at_one_speed_or_several(tmp_path, capsys, monkeypatch):
     """(One test, so that the --speeds checks after it share its slices.)"""
     common = ["--task", "Outline-Tiny-Noisy-v0", "--split", "all", "--slices", "2", "--env", "episode_limit=8",

@@ -139,6 +139,7 @@ def test_column_profile_measures_a_bead_behind_the_nozzle():
         flow_probe.column_profile(cover, measure="volume")
 
 
+@pytest.mark.slow
 def test_cli_probes_a_tiny_task_and_names_bad_tasks(tmp_path, capsys):
     out, png = tmp_path / "probe.json", tmp_path / "probe.png"
     rc = flow_probe.main(["--task", "Outline-Tiny-Noisy-v0", "--split", "all", "--slices", "2", "--max-lag", "3",
@@ -159,6 +160,7 @@ def _l_route():
     return jax.tree_util.tree_map(lambda x: x[None], polyline_route([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]]))
 
 
+@pytest.mark.slow
 def test_path_profile_follows_the_bead_around_a_corner_that_the_columns_lose():
     """The nozzle 1 mm past the corner of an L, heading +y, a 0.5 mm bead laid along the
     whole L: read across the path, the distances behind show the bead's 0.5 mm on both legs
