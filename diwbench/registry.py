@@ -26,9 +26,15 @@ SPEC_KEYS = (
     "task", "description", "base", "sim", "material", "noise", "dataset", "split", "dataset_kwargs",
     "flow_mm3_s", "planned_speed_mm_s", "travel_substeps", "final_settle_s",
     "coverage_threshold_mm", "height_scale_mm", "deposit_view", "observe_action", "action_history", "observe_bead", "bead_mask_overlap", "std_weight",
-    "episode_limit",
+    "episode_limit", "score", "reference",
 )
 """Keys a task spec (and an override of `make`) may set."""
+NOT_ENV_KEYS = ("score", "reference")
+"""Spec keys that describe how the benchmark scores a task, not how its env is built."""
+OBSERVATION_KEYS = ("deposit_view", "height_scale_mm", "observe_action", "action_history", "observe_bead",
+                    "bead_mask_overlap")
+"""The overrides that change only what a policy observes: the ones a leaderboard submission may
+set (every other key would change the task it is scored on)."""
 
 _SIM_FIELDS = tuple(f.name for f in dataclasses.fields(SimConfig))
 
@@ -101,14 +107,17 @@ def parse_override(text: str) -> tuple[str, Any]:
         return key, value
 
 
-def make(task_id: str, **overrides):
+def make(task_id: str, *, slices=None, **overrides):
     """Build the environment of a task, with keyword `overrides` of its spec.
 
     Overrides may be any spec key (`noise=0.5`, `split="held_out"`, `material="low"`, ...) or
     a `SimConfig` field (`pool_size=512`, `substeps=8`), which goes into the spec's `sim`.
-    Raises ValueError naming an unknown task id or override key.
+    `slices`: a `diwbench.data.SliceBatch` to print instead of the spec's dataset and split
+    (a benchmark suite's slices). Raises ValueError naming an unknown task id or override key.
     """
     s = spec(task_id)
+    for key in NOT_ENV_KEYS:
+        s.pop(key, None)
     sim_over = dict(s.pop("sim", {}))
     for k, v in overrides.items():
         if k == "sim":
@@ -117,12 +126,12 @@ def make(task_id: str, **overrides):
             sim_over.update(v)
         elif k in _SIM_FIELDS and k != "material":
             sim_over[k] = v
-        elif k in SPEC_KEYS and k not in ("base", "task"):
+        elif k in SPEC_KEYS and k not in ("base", "task", *NOT_ENV_KEYS):
             s[k] = v
         else:
             raise ValueError(
                 f"make({task_id!r}): unknown override {k!r}; allowed: spec keys "
-                f"{[x for x in SPEC_KEYS if x not in ('base', 'task', 'description')]} or SimConfig fields"
+                f"{[x for x in SPEC_KEYS if x not in ('base', 'task', 'description', *NOT_ENV_KEYS)]} or SimConfig fields"
             )
     bad = sorted(set(sim_over) - set(_SIM_FIELDS))
     if bad:
@@ -143,7 +152,23 @@ def make(task_id: str, **overrides):
         sim = SimConfig(**sim_over)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"task {task_id!r}: bad sim settings {sim_over}: {exc}") from None
+    if slices is not None:
+        for key in ("dataset", "split", "dataset_kwargs"):
+            s.pop(key, None)
+        s["slices"] = slices
     return classes[task](sim=sim, task_id=task_id, **s)
+
+
+def sim_config(task_id: str) -> SimConfig:
+    """The SimConfig of a task's spec (its `sim` table and material), without building the env."""
+    s = spec(task_id)
+    sim_over = dict(s.get("sim", {}))
+    if "material" in s:
+        sim_over["material"] = s["material"]
+    try:
+        return SimConfig(**sim_over)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"task {task_id!r}: bad sim settings {sim_over}: {exc}") from None
 
 
 def register_with_brax() -> None:

@@ -16,6 +16,7 @@ from baselines.brax_ppo.config import PPOConfig
 from baselines.brax_ppo.networks import network_factory
 from baselines.brax_ppo.run_log import RunLog
 from baselines.brax_ppo.schedule import LinearLR, _legs, plan_segments
+from diwbench.benchmark.guard import refuse_held_out
 from diwbench.control import brax_compat
 from diwbench.control.checkpoint import center_controller, latest_checkpoint, list_checkpoints
 from diwbench.jsonio import write_json
@@ -43,10 +44,10 @@ def _device_info() -> dict[str, Any]:
 
 
 def make_env(task: str, split: str = "train", **overrides):
-    """`diwbench.make(task, split=split, **overrides)`."""
+    """`diwbench.make(task, split=split, **overrides)` (a `split` among the overrides wins)."""
     import diwbench
 
-    return diwbench.make(task, split=split, **overrides)
+    return diwbench.make(task, **{"split": split, **overrides})
 
 
 def default_wrap_env_fn():
@@ -97,8 +98,9 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
 
     t_build = time.perf_counter()
     if env is None:
-        env = make_env(cfg.task, split="train", **cfg.env_overrides)
+        env = make_env(cfg.task, **{"split": "train", **cfg.env_overrides})
     build_s = time.perf_counter() - t_build
+    refuse_held_out(env, f"training on {cfg.task}")  # no tuning on the benchmark's test set
     # a resumed run keeps the centre it started with, whatever the calibration says now
     center = (saved or {}).get("action_center_value") or action_center_for(cfg, env)
     law = saved.get("action_center_law") if saved is not None else action_center_law(cfg, env)

@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> dict:
     gpu = jax.devices()[0].platform != "cpu"
     batches = args.envs or ([1024] if gpu else [4])
     env = diwbench.make(args.task, **dict(args.env))
-    wrapped = wrap_for_training(env, episode_length=env.episode_limit)
+    wrapped = wrap_for_training(env, episode_length=env.episode_limit, allow_held_out=True)  # times, trains nothing
     info = device_info()
     cells = []
     for n in batches:

@@ -85,3 +85,18 @@ class FlowOracleEnv:
             now = new.metrics["flow_factor"].astype(jnp.float32)
             new = new.replace(info={**new.info, HISTORY_KEY: jnp.concatenate([now[None], past[:-1]])})
         return new
+
+
+def oracle_policy(env, speed_mm_s: float):
+    """The oracle (delay 0) as a privileged batched policy_fn(state, key) -> (N, 2) for
+    `diwbench.evaluation.rollout.print_slices`: it reads each env's flow-noise state, so it is
+    paired with other controllers in one batch like any policy."""
+    from diwbench.evaluation.rollout import privileged
+
+    oracle = FlowOracleEnv(env, speed_mm_s)
+
+    def act(state, key=None):
+        del key
+        return jax.vmap(oracle.oracle_action)(state)
+
+    return privileged(act)

@@ -13,18 +13,63 @@
                                   (diwbench.control.flow_estimate; with --env bead_mask_overlap=true
                                   it skips the points that read two beads and prints at its centre
                                   speed where none is left)
+    flow-oracle[:SPEED_MM_S]      the privileged flow oracle (diwbench.control.flow_oracle): the
+                                  speed x the coming step's flow factor, which no observation
+                                  shows; a bound, not a controller (default: the planner's speed)
     DIR | BUNDLE                  a PPO run directory (`diwbench train`, `python -m
                                   baselines.brax_ppo`), or its exported policy file
                                   (`diwbench export`, diwbench.control.bundle)
+    package.module:factory        a user's own controller: `factory(env)` returns
+                                  `policy(obs, key) -> action` for ONE observation (a dict of
+                                  unbatched arrays) and one key, action (2,) in [-1, 1], in JAX;
+                                  the tools batch it with jax.vmap. `factory.env_overrides` (a
+                                  dict, optional) names the observation options it needs
+                                  (e.g. {"observe_action": True}). docs/leaderboard.md has an example.
 """
 
 from __future__ import annotations
 
 import os
+import re
 from typing import Any, Callable
 
 POLICY_HELP = ("baseline | constant:SPEED,OFFSET | width-feedback[:GAIN] | width-integral[:GAIN] "
-               "| width-integral-path[:GAIN] | flow-estimate[:GAIN] | CHECKPOINT_DIR | POLICY_BUNDLE")
+               "| width-integral-path[:GAIN] | flow-estimate[:GAIN] | flow-oracle[:SPEED] | CHECKPOINT_DIR "
+               "| POLICY_BUNDLE | package.module:factory")
+_FACTORY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za-z_][A-Za-z0-9_]*")
+
+
+def is_factory(text: str) -> bool:
+    """True if the POLICY string has the form package.module:factory (a user's controller)."""
+    return bool(_FACTORY.fullmatch(text)) and not os.path.exists(text)
+
+
+def load_factory(text: str) -> Callable:
+    """The factory that "package.module:factory" names; ValueError naming what is missing."""
+    import importlib
+
+    module_name, attr = text.split(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as err:
+        raise ValueError(f"policy {text!r}: cannot import module {module_name!r} ({err}); is it on PYTHONPATH?") from None
+    factory = getattr(module, attr, None)
+    if not callable(factory):
+        raise ValueError(f"policy {text!r}: module {module_name!r} has no callable {attr!r}")
+    return factory
+
+
+def factory_digest(text: str) -> str:
+    """sha256 of the source file of the module that "package.module:factory" names (a record's
+    policy digest)."""
+    import hashlib
+    import inspect
+    import sys
+
+    load_factory(text)
+    path = inspect.getsourcefile(sys.modules[text.split(":")[0]])
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
 
 
 def is_checkpoint(text: str) -> bool:
@@ -47,6 +92,12 @@ def needed_overrides(policies: list[str]) -> dict[str, Any]:
         from diwbench.control.flow_estimate import ENV_OVERRIDES
 
         out.update(ENV_OVERRIDES)
+    for p in policies:
+        if is_factory(p):
+            extra = getattr(load_factory(p), "env_overrides", {}) or {}
+            if not isinstance(extra, dict):
+                raise ValueError(f"policy {p!r}: its env_overrides must be a dict, got {type(extra).__name__}")
+            out.update(extra)
     return out
 
 
@@ -125,6 +176,14 @@ def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
         return flow_estimate.from_record(rec), {"policy": "flow-estimate", "gain": gain,
                                                 "centre_factor": flow_estimate.DEFAULT_CENTRE_FACTOR,
                                                 "fallback": rec["fallback"]}
+    if _is_named(text, "flow-oracle"):
+        from diwbench.control import calibration, flow_oracle
+
+        speed = _gain(text, 0.0) or calibration.speed_for(env)
+        return flow_oracle.oracle_policy(env, speed), {"policy": "flow-oracle", "speed_mm_s": speed,
+                                                       "privileged": True}
+    if is_factory(text):
+        return _factory_policy(text, env), {"policy": "factory", "factory": text, "digest": factory_digest(text)}
     if is_checkpoint(text):
         import jax
 
@@ -136,5 +195,36 @@ def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
         return ((lambda obs, key=None: policy.batched(obs, key0 if key is None else key)),
                 {"policy": "checkpoint", "checkpoint": os.path.abspath(text)})
     raise ValueError(f"policy {text!r}: expected baseline, constant:SPEED,OFFSET, width-feedback[:GAIN], "
-                     "width-integral[:GAIN], width-integral-path[:GAIN], flow-estimate[:GAIN], an existing "
-                     "checkpoint directory or a policy bundle file")
+                     "width-integral[:GAIN], width-integral-path[:GAIN], flow-estimate[:GAIN], flow-oracle[:SPEED], "
+                     "an existing checkpoint directory, a policy bundle file or package.module:factory")
+
+
+def _factory_policy(text: str, env) -> Callable:
+    """The batched policy_fn of a user's factory: its per-observation policy under jax.vmap, each
+    env with a key of its own; ValueError naming the factory if it fails or returns a bad action."""
+    import jax
+    import jax.numpy as jnp
+
+    try:
+        single = load_factory(text)(env)
+    except ValueError:
+        raise
+    except Exception as err:
+        raise ValueError(f"policy {text!r}: the factory failed on the env: {type(err).__name__}: {err}") from None
+    if not callable(single):
+        raise ValueError(f"policy {text!r}: the factory must return policy(obs, key) -> action, got {single!r}")
+    obs0 = {k: jnp.zeros(tuple(v), jnp.float32) for k, v in env.observation_size.items()}
+    try:
+        out = jax.eval_shape(single, obs0, jax.random.PRNGKey(0))
+    except Exception as err:
+        raise ValueError(f"policy {text!r}: policy(obs, key) fails on one observation {dict(env.observation_size)}: "
+                         f"{type(err).__name__}: {err}") from None
+    if getattr(out, "shape", None) != (2,):
+        raise ValueError(f"policy {text!r}: policy(obs, key) must return one action of shape (2,) (speed, offset in "
+                         f"[-1, 1]) for one observation, got {getattr(out, 'shape', out)}")
+
+    def batched(obs, key):
+        n = jax.tree_util.tree_leaves(obs)[0].shape[0]
+        return jax.vmap(single)(obs, jax.random.split(key, n)).astype(jnp.float32)
+
+    return batched

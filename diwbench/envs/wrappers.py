@@ -141,10 +141,17 @@ def wrap_for_training(
     action_repeat: int = 1,
     randomization_fn: Optional[Callable] = None,
     max_resets: int | None = None,
+    allow_held_out: bool = False,
 ) -> Wrapper:
     """Brax's training wrapper stack (`brax.envs.training.wrap`) with `FreshAutoResetWrapper`
     in place of `AutoResetWrapper`. Same signature (plus `max_resets`, see
-    `FreshAutoResetWrapper`), so it can be `ppo.train(wrap_env_fn=...)`."""
+    `FreshAutoResetWrapper`), so it can be `ppo.train(wrap_env_fn=...)`. It refuses an env
+    whose slices belong to a held-out benchmark suite (`diwbench.benchmark.guard`) unless
+    `allow_held_out` (for benchmarks of speed, which train nothing)."""
+    if not allow_held_out:
+        from diwbench.benchmark.guard import refuse_held_out
+
+        refuse_held_out(env)
     if randomization_fn is None:
         env = VmapWrapper(env)
     else:

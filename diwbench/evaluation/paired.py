@@ -24,20 +24,35 @@ import numpy as np
 from diwbench.data.splits import canonical_split
 
 
-@functools.lru_cache(maxsize=8)
-def paired_policy(baseline_fn: Callable, policy_fn: Callable, n: int) -> Callable:
-    """policy_fn(obs, key) -> actions for a batch of 2n envs: rows [0, n) act with the
-    baseline, rows [n, 2n) with the policy (both compute on every row; rows are selected).
-    Cached, so that printing the same pair again (another seed) reuses its compilation."""
+@functools.lru_cache(maxsize=16)
+def grouped_policy(fns: tuple[Callable, ...], n: int) -> Callable:
+    """policy_fn for a batch of len(fns) * n envs: rows [i n, (i + 1) n) act with fns[i] (every
+    policy computes on every row; the rows are selected). Privileged policies (`rollout.
+    privileged`) get the env state, the others its observations; the group is privileged if any
+    of them is. Cached, so that printing the same group again (another seed) reuses its
+    compilation."""
     import jax.numpy as jnp
 
-    first = jnp.arange(2 * n) < n
+    from diwbench.evaluation.rollout import is_privileged, privileged
 
-    def both(obs, key):
-        a = jnp.where(first[:, None], baseline_fn(obs, key), policy_fn(obs, key))
-        return a.astype(jnp.float32)
+    group = jnp.arange(len(fns) * n) // n
+    any_privileged = any(is_privileged(f) for f in fns)
 
-    return both
+    def act(state_or_obs, key):
+        out = None
+        for i, fn in enumerate(fns):
+            arg = state_or_obs if is_privileged(fn) or not any_privileged else state_or_obs.obs
+            a = fn(arg, key)
+            out = a if out is None else jnp.where((group == i)[:, None], a, out)
+        return out.astype(jnp.float32)
+
+    return privileged(act) if any_privileged else act
+
+
+def paired_policy(baseline_fn: Callable, policy_fn: Callable, n: int) -> Callable:
+    """policy_fn for a batch of 2n envs: rows [0, n) act with the baseline, rows [n, 2n) with
+    the policy (`grouped_policy` of the two)."""
+    return grouped_policy((baseline_fn, policy_fn), n)
 
 
 def print_paired(env, first_fn: Callable, second_fn: Callable, max_slices: int | None, seed: int, console,

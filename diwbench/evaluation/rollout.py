@@ -4,9 +4,12 @@
     results["average_offset_mm"]   # (3,) per slice
 
 `policy_fn(obs, key) -> actions` takes a batch of observations ({"pixels/view": (N, 84, 84,
-3)}) and returns (N, 2) actions in [-1, 1]. Each slice's episode key is
-`fold_in(key, slice_index)`, so two policies evaluated with the same key see the same flow
-noise on each slice (a paired comparison).
+3)}) and returns (N, 2) actions in [-1, 1]; a policy marked privileged (`privileged(fn)`,
+e.g. the flow oracle) is given the batched env state instead of its observations. Each
+slice's episode key is `fold_in(key, slice_index)`, so two policies evaluated with the same key
+see the same flow noise on each slice (a paired comparison); `draw_keys` gives the keys of
+several flow-noise draws at once. The batch is split over every local device (its leading
+axis sharded), padded to a multiple of the device count.
 """
 
 from __future__ import annotations
@@ -30,6 +33,24 @@ def episode_keys(key: jax.Array, slice_indices) -> jax.Array:
     return jax.vmap(lambda i: jax.random.fold_in(key, i))(idx)
 
 
+def draw_keys(slice_indices, draws: Sequence[int]) -> jax.Array:
+    """(len(draws) * N, 2) episode keys of flow-noise draw d of each slice, draw-major:
+    fold_in(PRNGKey(d), slice), the key that `print_slices(..., key=PRNGKey(d))` gives the slice,
+    so that draw d of a batch of draws is the print of seed d alone."""
+    return jnp.concatenate([episode_keys(jax.random.PRNGKey(int(d)), slice_indices) for d in draws])
+
+
+def privileged(policy_fn: Callable) -> Callable:
+    """Mark `policy_fn(state, key) -> actions` as reading the batched env state (privileged
+    information such as the flow noise) instead of the observations."""
+    policy_fn.privileged = True
+    return policy_fn
+
+
+def is_privileged(policy_fn: Callable) -> bool:
+    return bool(getattr(policy_fn, "privileged", False))
+
+
 @functools.lru_cache(maxsize=8)
 def _compiled(env, policy_fn, chunk: int, record: bool, per_step: Callable | None):
     reset = jax.jit(jax.vmap(env.reset_to))
@@ -37,7 +58,7 @@ def _compiled(env, policy_fn, chunk: int, record: bool, per_step: Callable | Non
     def run_chunk(state, key):
         def body(carry, k):
             st = carry
-            act = policy_fn(st.obs, k)
+            act = policy_fn(st, k) if is_privileged(policy_fn) else policy_fn(st.obs, k)
             st = jax.vmap(env.step)(st, act)
             frames = ()
             if record:
@@ -80,8 +101,13 @@ def print_slices(
     keep_deposit: bool = False,
     record: bool = False,
     per_step: Callable | None = None,
+    keys: jax.Array | None = None,
 ) -> dict[str, np.ndarray]:
     """Print each slice of `slice_indices` once with `policy_fn` (all in one batch).
+
+    Env i's episode key is fold_in(key, slice_indices[i]), or keys[i] when `keys` (N, 2) is
+    given (`draw_keys`: several flow-noise draws of each slice in one batch); `key` also seeds
+    the policy's own randomness.
 
     Returns per-slice arrays: the final METRICS, "steps" (control steps until done),
     "return" (sum of rewards), "score" (final whole-bed score in reward units),
@@ -106,8 +132,13 @@ def print_slices(
         raise ValueError(f"max_steps must be >= 1, got {limit}")
     # the largest chunk <= `chunk` that divides the limit, so exactly `limit` steps run at most
     chunk = max(c for c in range(1, min(int(chunk), limit) + 1) if limit % c == 0)
+    ekeys = episode_keys(key, idx) if keys is None else jnp.asarray(keys)
+    if ekeys.shape != (idx.size, 2):
+        raise ValueError(f"keys: expected one PRNG key per slice index, shape ({idx.size}, 2), got {ekeys.shape}")
+    n_real = idx.size
+    idx, ekeys = _padded_to_devices(idx, ekeys)
     reset, run_chunk = _compiled(env, policy_fn, chunk, bool(record), per_step)
-    state = reset(episode_keys(key, idx), jnp.asarray(idx))
+    state = _sharded(reset(ekeys, jnp.asarray(idx)))
     steps = np.zeros(len(idx), np.int32)
     ret = np.zeros(len(idx), np.float64)
     path, speeds, factors = [], [], []
@@ -158,4 +189,28 @@ def print_slices(
     if keep_deposit:
         out["deposit"] = np.asarray(jax.vmap(env.sim.deposit)(state.pipeline_state.sim))
         out["target"] = np.asarray(env.routes.target[jnp.asarray(idx)])
+    if idx.size != n_real:  # drop the rows that padded the batch to the device count
+        out = jax.tree_util.tree_map(lambda a: a[:n_real] if np.ndim(a) >= 1 else a, out)
     return out
+
+
+def _padded_to_devices(idx: np.ndarray, keys: jax.Array) -> tuple[np.ndarray, jax.Array]:
+    """idx (N,) and keys (N, 2) padded to a multiple of the local device count by repeating the
+    last entry (a copy of the last print, dropped from the results)."""
+    n_dev = jax.local_device_count()
+    pad = (-idx.size) % n_dev
+    if pad == 0:
+        return idx, keys
+    return (np.concatenate([idx, np.repeat(idx[-1:], pad)]),
+            jnp.concatenate([keys, jnp.repeat(keys[-1:], pad, axis=0)]))
+
+
+def _sharded(state):
+    """The batched state with its leading axis split over every local device (a no-op on one)."""
+    devices = jax.local_devices()
+    if len(devices) == 1:
+        return state
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
+    return jax.device_put(state, sharding)

@@ -81,3 +81,66 @@ def paired_slices(reference: dict[str, Any], policy: dict[str, Any], names: tupl
     table = {"slice_index": list(range(len(ref))), "improvement_mm": improvement.tolist(),
              **{f"{name}_{m}": np.asarray(d[m]).tolist() for name, d in zip(names, (reference, policy)) for m in metrics}}
     return paired_improvement(ref, pol), improvement, table
+
+
+def iqm(values) -> float:
+    """Interquartile mean: the mean of the middle 50% of `values` (the values between the 25th
+    and 75th percentiles, ends weighted by their share as in Agarwal et al. 2021)."""
+    from scipy import stats
+
+    v = np.asarray(values, np.float64).reshape(-1)
+    if v.size == 0:
+        raise ValueError("iqm: expected at least one value")
+    return float(stats.trim_mean(v, 0.25))
+
+
+def bootstrap_ci(values, statistic=np.mean, level: float = 0.95, n_resamples: int = 10_000,
+                 seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap interval of `statistic` over `values` (resampled with replacement,
+    `n_resamples` times, from a fixed seed: the same numbers give the same interval)."""
+    v = np.asarray(values, np.float64).reshape(-1)
+    if v.size == 0:
+        raise ValueError("bootstrap_ci: expected at least one value")
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level}")
+    rng = np.random.default_rng(seed)
+    draws = rng.integers(0, v.size, size=(n_resamples, v.size))
+    stats_ = np.apply_along_axis(statistic, 1, v[draws])
+    lo, hi = np.quantile(stats_, [(1.0 - level) / 2.0, (1.0 + level) / 2.0])
+    return float(lo), float(hi)
+
+
+def suite_score(reference, policy) -> dict[str, Any]:
+    """The benchmark's score of a policy against the reference (the path planner) on a suite,
+    from per-print values of a metric where lower is better (average offset, mm), each (n_draws,
+    n_slices), paired by index (the same flow-noise draw of the same slice).
+
+    The score is the mean improvement (reference - policy) over every print, with a bootstrap
+    95% interval that resamples slices (a slice's draws stay together), the interquartile mean
+    of the per-slice improvement (mean over draws), the fraction of slices improved on average
+    and of prints improved, the paired t-test over slices (per-slice means) and over prints, and
+    the per-draw counts of slices improved."""
+    ref = np.asarray(reference, np.float64)
+    pol = np.asarray(policy, np.float64)
+    if ref.ndim == 1:
+        ref, pol = ref[None], pol[None]
+    if ref.shape != pol.shape or ref.ndim != 2 or ref.size == 0:
+        raise ValueError(f"reference and policy must be (n_draws, n_slices) of one shape, got {ref.shape}, {pol.shape}")
+    d = ref - pol
+    per_slice = d.mean(axis=0)
+    rng_ci = bootstrap_ci(per_slice) if per_slice.size >= 2 else (float("nan"), float("nan"))
+    by_slice = paired_improvement(ref.mean(axis=0), pol.mean(axis=0))
+    by_print = paired_improvement(ref.reshape(-1), pol.reshape(-1))
+    return {
+        "score": float(d.mean()),
+        "score_ci95": list(rng_ci),
+        "iqm": iqm(per_slice),
+        "n_slices": int(d.shape[1]), "n_draws": int(d.shape[0]),
+        "fraction_slices_improved": float(np.mean(per_slice > 0)),
+        "fraction_prints_improved": float(np.mean(d > 0)),
+        "slices_improved_per_draw": [int(np.sum(row > 0)) for row in d],
+        "mean_reference": float(ref.mean()), "mean_policy": float(pol.mean()),
+        "t_test_slices": {k: by_slice[k] for k in ("t", "df", "p_two_sided", "p_one_sided")},
+        "t_test_prints": {k: by_print[k] for k in ("t", "df", "p_two_sided", "p_one_sided")},
+        "per_slice_improvement": per_slice.tolist(),
+    }

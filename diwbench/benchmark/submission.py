@@ -1,0 +1,239 @@
+"""A policy scored on a benchmark suite: the submission record a leaderboard ranks.
+
+Every slice of the suite is printed by the path planner (the reference) and by the policy
+under the same fixed flow-noise draws (draw d of slice i: episode key fold_in(PRNGKey(d), i)),
+all in one batch of 2 x draws x slices envs (`diwbench.evaluation.paired.grouped_policy`),
+split over every local device. Per print: the paper's average offset O (mm) and, for infill,
+the height std (um); per slice and draw the improvement planner - policy. The score is the mean
+improvement of O over every print (mm), with a bootstrap 95% interval over slices, the IQM of
+the per-slice improvement, the fraction of slices improved, and paired t-tests
+(`diwbench.evaluation.stats.suite_score`); the under- and over-deposition distributions of
+both (`diwbench.evaluation.deposition`) with their std and skewness.
+
+The record names everything that fixes the numbers: the policy and its digest, the task's
+resolved spec, the suite's id and the content hash of the slices as built here (and whether it
+is the frozen one), the draws, the code version (package version, git commit), the device, the
+date, and the command that reproduces it.
+
+    record = evaluate_on_suite("flow-estimate", "Outline-Noisy-v1", "procedural-heldout")
+"""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import json
+import os
+import subprocess
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+FORMAT = "diwbench-submission"
+VERSION = 1
+DEFAULT_DRAWS = (0, 1, 2, 3, 4)
+REFERENCE = "baseline"
+
+
+def code_version() -> dict[str, Any]:
+    """The package version and, where the package sits in a git checkout, its commit and
+    whether the working tree had changes."""
+    import diwbench
+
+    out: dict[str, Any] = {"diwbench": diwbench.__version__, "git_commit": None, "git_dirty": None}
+    root = Path(diwbench.__file__).resolve().parents[1]
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
+        if commit.returncode == 0:
+            out["git_commit"] = commit.stdout.strip()
+            status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                                    capture_output=True, text=True, timeout=10)
+            out["git_dirty"] = bool(status.stdout.strip())
+    except (OSError, subprocess.TimeoutExpired):
+        pass
+    return out
+
+
+def policy_digest(spec: str, info: dict[str, Any]) -> str:
+    """sha256 of what the policy is: a bundle file's bytes, a run directory's last checkpoint
+    files, a user module's source (in `info`), or a built-in controller's name and settings."""
+    if info.get("digest"):
+        return str(info["digest"])
+    h = hashlib.sha256()
+    if info.get("policy") == "checkpoint":
+        path = info["checkpoint"]
+        if os.path.isfile(path):
+            with open(path, "rb") as f:
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    h.update(block)
+            return h.hexdigest()
+        from diwbench.control.checkpoint import latest_checkpoint
+
+        _, step_dir = latest_checkpoint(path)
+        for root, dirs, files in sorted(os.walk(step_dir)):
+            dirs.sort()
+            for name in sorted(files):
+                h.update(name.encode())
+                with open(os.path.join(root, name), "rb") as f:
+                    h.update(f.read())
+        return h.hexdigest()
+    h.update(json.dumps({"spec": spec, **info}, sort_keys=True, default=str).encode())
+    return h.hexdigest()
+
+
+def suite_env(task: str, suite, data_dir=None, env_overrides: dict[str, Any] | None = None, progress=None):
+    """(env of `task` printing the suite's slices of the task's family, build check).
+    `env_overrides` may only change what a policy observes (`registry.OBSERVATION_KEYS`);
+    ValueError naming the key otherwise."""
+    import diwbench
+    from diwbench.benchmark.suites import build_suite
+    from diwbench.geometry.config import SliceConfig
+    from diwbench.registry import OBSERVATION_KEYS, sim_config, spec
+
+    overrides = dict(env_overrides or {})
+    bad = sorted(set(overrides) - set(OBSERVATION_KEYS))
+    if bad:
+        raise ValueError(f"env overrides {bad} would change the task scored on; a submission may set only what its "
+                         f"policy observes: {list(OBSERVATION_KEYS)}")
+    family = spec(task)["task"]
+    cfg = sim_config(task)
+    config = SliceConfig(bed_size_mm=cfg.bed_size_mm, resolution=cfg.bed_cells, print_height_mm=cfg.print_height_mm)
+    batch, check = build_suite(suite, config, data_dir, family, progress)
+    return diwbench.make(task, slices=batch, **overrides), check
+
+
+def _device() -> dict[str, Any]:
+    import jax
+
+    devs = jax.local_devices()
+    return {"platform": devs[0].platform, "kind": getattr(devs[0], "device_kind", devs[0].platform),
+            "local_devices": len(devs), "jax": jax.__version__}
+
+
+def evaluate_on_suite(policy: str, task: str, suite: str, draws: Sequence[int] = DEFAULT_DRAWS,
+                      data_dir: str | os.PathLike | None = None, env_overrides: dict[str, Any] | None = None,
+                      max_slices: int | None = None, console=None, progress: bool = True) -> dict[str, Any]:
+    """The submission record of `policy` (a POLICY string, `diwbench.control.spec`) on `suite`
+    (a name or manifest path) for `task`, over flow-noise `draws` (module doc). `max_slices`:
+    only the first N slices (a quick look; the record says so and no leaderboard takes it)."""
+    import jax
+    from rich.console import Console
+
+    from diwbench.benchmark.suites import load_suite
+    from diwbench.control.spec import env_overrides_for, parse_policy
+    from diwbench.evaluation import deposition
+    from diwbench.evaluation.paired import grouped_policy
+    from diwbench.evaluation.rollout import draw_keys, print_slices, progress_bar
+    from diwbench.evaluation.stats import suite_score
+    from diwbench.registry import OBSERVATION_KEYS, spec
+
+    console = console or Console(stderr=True)
+    draws = [int(d) for d in draws]
+    if not draws or len(set(draws)) != len(draws) or min(draws) < 0:
+        raise ValueError(f"draws must be distinct non-negative integers, got {draws}")
+    suite_obj = load_suite(suite)
+    needed = env_overrides_for([REFERENCE, policy], env_overrides)
+    observed = {k: v for k, v in needed.items() if k in OBSERVATION_KEYS}
+    if set(needed) - set(observed):
+        raise ValueError(f"policy {policy!r} was trained with env overrides {sorted(set(needed) - set(observed))} that "
+                         f"change the task; it can only be scored on a task that has them")
+    t_build = time.perf_counter()
+    env, check = suite_env(task, suite_obj, data_dir, observed)
+    build_s = time.perf_counter() - t_build
+    n = env.n_slices if max_slices is None else min(env.n_slices, int(max_slices))
+    ref_fn, ref_info = parse_policy(REFERENCE, env)
+    pol_fn, pol_info = parse_policy(policy, env)
+    idx = np.arange(n)
+    per = n * len(draws)
+    keys = draw_keys(idx, draws)
+    console.print(f"[bold]evaluate[/bold] {policy} on {task}, suite {suite_obj.id}: {n} slices x {len(draws)} draws, "
+                  f"paired with the planner in one batch of {2 * per}")
+    t0 = time.perf_counter()
+    with progress_bar(console, int(env.episode_limit), 2 * per, enabled=progress) as on_chunk:
+        res = print_slices(env, grouped_policy((ref_fn, pol_fn), per), np.tile(idx, 2 * len(draws)),
+                           jax.random.PRNGKey(0), keys=np.concatenate([keys, keys]), keep_deposit=True,
+                           on_chunk=on_chunk)
+    wall = time.perf_counter() - t0
+    errors = deposition.print_errors_um(res, env)
+    del res["deposit"], res["target"]
+
+    def grid(name, rows):  # (draws, slices) of a per-print metric, rows = the reference's or the policy's
+        return np.asarray(res[name], np.float64)[rows].reshape(len(draws), n)
+
+    ref_rows, pol_rows = slice(0, per), slice(per, 2 * per)
+    score = suite_score(grid("average_offset_mm", ref_rows), grid("average_offset_mm", pol_rows))
+    record: dict[str, Any] = {
+        "format": FORMAT, "version": VERSION,
+        "policy": {"spec": policy, **pol_info, "digest": policy_digest(policy, pol_info)},
+        "reference": {"spec": REFERENCE, **ref_info},
+        "task": {"id": task, "family": env.task, "spec": spec(task), "env_overrides": observed,
+                 "episode_limit": int(env.episode_limit)},
+        "suite": {"id": suite_obj.id, "name": suite_obj.name, "version": suite_obj.version,
+                  "content_hash": suite_obj.content_hash, "built_hash": check["content_hash"],
+                  "matches_manifest": check["matches_manifest"], "n_slices": n, "complete": n == env.n_slices},
+        "draws": draws, "code": code_version(), "device": _device(),
+        "date": datetime.date.today().isoformat(), "wall_s": wall, "build_s": build_s,
+        "score": {k: v for k, v in score.items() if k != "per_slice_improvement"},
+    }
+    if env.task == "infill":
+        h = suite_score(grid("height_std_um", ref_rows), grid("height_std_um", pol_rows))
+        record["height_std_um"] = {k: v for k, v in h.items() if k != "per_slice_improvement"}
+    ref_err, pol_err = errors[:per], errors[per:]
+    record["deposition"] = {"reference": deposition.distribution(np.concatenate(ref_err)),
+                            "policy": deposition.distribution(np.concatenate(pol_err)),
+                            "mean_print_std_um": {"reference": _mean_stat(ref_err, "std_um"),
+                                                  "policy": _mean_stat(pol_err, "std_um")},
+                            "mean_print_skewness": {"reference": _mean_stat(ref_err, "skewness"),
+                                                    "policy": _mean_stat(pol_err, "skewness")}}
+    steps, done = grid("steps", pol_rows), grid("done", pol_rows)
+    record["slices"] = [{
+        "id": env.slices.names[i], "digest": check["digests"][i],
+        "reference_offset_mm": grid("average_offset_mm", ref_rows)[:, i].tolist(),
+        "policy_offset_mm": grid("average_offset_mm", pol_rows)[:, i].tolist(),
+        "improvement_mm": (grid("average_offset_mm", ref_rows) - grid("average_offset_mm", pol_rows))[:, i].tolist(),
+        **({"reference_height_std_um": grid("height_std_um", ref_rows)[:, i].tolist(),
+            "policy_height_std_um": grid("height_std_um", pol_rows)[:, i].tolist()} if env.task == "infill" else {}),
+        "policy_steps": steps[:, i].astype(int).tolist(), "policy_finished": done[:, i].astype(bool).tolist(),
+    } for i in range(n)]
+    record["command"] = reproduce_command(policy, task, str(suite), draws, observed if env_overrides else None,
+                                          max_slices)
+    return record
+
+
+def _mean_stat(per_print: list[np.ndarray], key: str) -> float:
+    from diwbench.evaluation import deposition
+
+    values = [deposition.distribution(e)[key] for e in per_print]
+    values = [v for v in values if np.isfinite(v)]
+    return float(np.mean(values)) if values else float("nan")
+
+
+def reproduce_command(policy: str, task: str, suite: str, draws, env_overrides=None, max_slices=None) -> str:
+    """The `diwbench evaluate` command line that makes the record again."""
+    parts = ["diwbench", "evaluate", "--policy", policy, "--task", task, "--suite", suite]
+    if list(draws) != list(DEFAULT_DRAWS):
+        parts += ["--draws", ",".join(str(d) for d in draws)]
+    for k, v in (env_overrides or {}).items():
+        parts += ["--env", f"{k}={json.dumps(v)}"]
+    if max_slices is not None:
+        parts += ["--slices", str(max_slices)]
+    return " ".join(parts)
+
+
+def load_record(path: str | os.PathLike) -> dict[str, Any]:
+    """A submission record from its JSON file; ValueError naming the file if it is not one."""
+    p = Path(path)
+    try:
+        rec = json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(f"{p}: not a readable JSON submission record ({err})") from None
+    if not isinstance(rec, dict) or rec.get("format") != FORMAT:
+        raise ValueError(f"{p}: not a diwbench submission record (format {FORMAT!r})")
+    if rec.get("version") != VERSION:
+        raise ValueError(f"{p}: submission record version {rec.get('version')!r}; this diwbench reads {VERSION}")
+    for key in ("policy", "task", "suite", "score", "draws"):
+        if key not in rec:
+            raise ValueError(f"{p}: submission record without {key!r}")
+    return rec
