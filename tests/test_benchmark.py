@@ -38,6 +38,23 @@ def test_the_shipped_suites_load_with_their_hashes():
     assert all(re.fullmatch(r"[0-9a-f]{16}", s.digest) for s in t.slices)
 
 
+def test_built_slices_are_cached_and_a_cache_that_lies_is_not_used(tmp_path, monkeypatch):
+    from diwbench.benchmark import suites
+
+    monkeypatch.setenv("DIWBENCH_CACHE", str(tmp_path))
+    suite = load_suite("procedural-heldout")
+    first, _ = build_suite(suite)
+    cached = list((tmp_path / "suites").glob("*.npz"))
+    assert len(cached) == 1
+    assert suites._load_cached(cached[0], suite, suite.slices) is not None
+    data = dict(np.load(cached[0]))
+    data["target"][2] = ~data["target"][2]  # a damaged cache
+    np.savez_compressed(cached[0], **data)
+    assert suites._load_cached(cached[0], suite, suite.slices) is None
+    again, check = build_suite(suite)  # built anew, digests right
+    assert check["matches_manifest"]
+
+
 def test_a_suite_builds_to_its_frozen_digests_and_a_changed_slice_shows():
     suite = load_suite("procedural-heldout")
     batch, check = build_suite(suite)
@@ -68,7 +85,8 @@ def test_the_thingi10k_suite_builds_to_its_digests_where_the_meshes_are():
     assert check["matches_manifest"], check["mismatched"]
 
 
-def test_missing_meshes_say_where_they_are_expected(tmp_path):
+def test_missing_meshes_say_where_they_are_expected(tmp_path, monkeypatch):
+    monkeypatch.setenv("DIWBENCH_CACHE", str(tmp_path / "cache"))  # no slices built before
     with pytest.raises(SuiteError, match="paper_stls/ of <id>.stl files"):
         build_suite(load_suite("thingi10k"), data_dir=tmp_path / "nowhere")
 
@@ -167,26 +185,26 @@ def _docs_example(tmp_path) -> str:
 
 @pytest.fixture(scope="module")
 def tiny_record(tmp_path_factory):
-    from diwbench.benchmark.submission import evaluate_on_suite
+    from diwbench.benchmark.submission import evaluate_group, evaluate_on_suite
 
     tmp = tmp_path_factory.mktemp("submission")
     name = _docs_example(tmp)
     sys.path.insert(0, str(tmp))
     try:
-        freeze_suite("tiny", "procedural", procedural_specs(n=2, seed=5, shapes=["square:2.5", "plate-holes:1"]),
+        freeze_suite("tiny", "procedural", procedural_specs(n=2, seed=5, shapes=["square:2.5", "square:2"]),
                      TINY_CONFIG, tmp / "tiny.toml")
-        record = evaluate_on_suite(f"{name}:make_policy", "Outline-Tiny-Noisy-v0", str(tmp / "tiny.toml"),
-                                   draws=(0, 1), progress=False)
+        record, constant = evaluate_group([f"{name}:make_policy", "constant:1.3,0"], "Outline-Tiny-Noisy-v0",
+                                          str(tmp / "tiny.toml"), draws=(0, 1), progress=False)
         baseline = evaluate_on_suite("baseline", "Outline-Tiny-Noisy-v0", str(tmp / "tiny.toml"), draws=(0, 1),
                                      progress=False)
     finally:
         sys.path.remove(str(tmp))
-    return record, baseline, tmp
+    return record, baseline, constant
 
 
 @pytest.mark.slow
 def test_a_users_controller_is_scored_on_a_suite(tiny_record):
-    record, _, _ = tiny_record
+    record, _, constant = tiny_record
     assert record["format"] == "diwbench-submission" and record["policy"]["policy"] == "factory"
     assert len(record["policy"]["digest"]) == 64 and record["suite"]["matches_manifest"]
     assert record["suite"]["complete"] and record["draws"] == [0, 1] and record["task"]["env_overrides"] == {
@@ -197,6 +215,9 @@ def test_a_users_controller_is_scored_on_a_suite(tiny_record):
     assert all(len(sl["improvement_mm"]) == 2 for sl in record["slices"])
     assert record["deposition"]["policy"]["n"] > 0 and record["code"]["diwbench"]
     json.dumps(record)  # JSON-ready
+    # a group shares one batch: the planner's prints are the same in both records
+    assert [s["reference_offset_mm"] for s in record["slices"]] == [s["reference_offset_mm"] for s in constant["slices"]]
+    assert constant["policy"]["policy"] == "constant" and "--policy constant:1.3,0" in record["command"]
 
 
 @pytest.mark.slow

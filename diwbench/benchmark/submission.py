@@ -118,6 +118,15 @@ def evaluate_on_suite(policy: str, task: str, suite: str, draws: Sequence[int] =
     """The submission record of `policy` (a POLICY string, `diwbench.control.spec`) on `suite`
     (a name or manifest path) for `task`, over flow-noise `draws` (module doc). `max_slices`:
     only the first N slices (a quick look; the record says so and no leaderboard takes it)."""
+    return evaluate_group([policy], task, suite, draws, data_dir, env_overrides, max_slices, console, progress)[0]
+
+
+def evaluate_group(policies: Sequence[str], task: str, suite: str, draws: Sequence[int] = DEFAULT_DRAWS,
+                   data_dir: str | os.PathLike | None = None, env_overrides: dict[str, Any] | None = None,
+                   max_slices: int | None = None, console=None, progress: bool = True) -> list[dict[str, Any]]:
+    """`evaluate_on_suite` of several policies at once: the planner and every policy in one batch
+    of (1 + k) x draws x slices envs, each policy paired with the planner's same prints; one
+    record per policy. The policies must need the same observation options of the env."""
     import jax
     from rich.console import Console
 
@@ -130,43 +139,49 @@ def evaluate_on_suite(policy: str, task: str, suite: str, draws: Sequence[int] =
     from diwbench.registry import OBSERVATION_KEYS, spec
 
     console = console or Console(stderr=True)
+    policies = [str(p) for p in policies]
+    if not policies or len(set(policies)) != len(policies) or REFERENCE in policies and len(policies) > 1:
+        raise ValueError(f"policies must be one or more distinct POLICY strings (the planner, {REFERENCE!r}, is the "
+                         f"reference of every record), got {policies}")
     draws = [int(d) for d in draws]
     if not draws or len(set(draws)) != len(draws) or min(draws) < 0:
         raise ValueError(f"draws must be distinct non-negative integers, got {draws}")
     suite_obj = load_suite(suite)
-    needed = env_overrides_for([REFERENCE, policy], env_overrides)
-    observed = {k: v for k, v in needed.items() if k in OBSERVATION_KEYS}
-    if set(needed) - set(observed):
-        raise ValueError(f"policy {policy!r} was trained with env overrides {sorted(set(needed) - set(observed))} that "
-                         f"change the task; it can only be scored on a task that has them")
+    needed = {p: env_overrides_for([REFERENCE, p], env_overrides) for p in policies}
+    observed = {}
+    for p, over in needed.items():
+        if set(over) - set(OBSERVATION_KEYS):
+            raise ValueError(f"policy {p!r} was trained with env overrides {sorted(set(over) - set(OBSERVATION_KEYS))} "
+                             f"that change the task; it can only be scored on a task that has them")
+        for k, v in over.items():
+            if observed.setdefault(k, v) != v:
+                raise ValueError(f"the policies need different values of the env's {k!r} ({observed[k]!r}, {v!r}): "
+                                 f"evaluate them in separate groups")
     t_build = time.perf_counter()
     env, check = suite_env(task, suite_obj, data_dir, observed)
     build_s = time.perf_counter() - t_build
     n = env.n_slices if max_slices is None else min(env.n_slices, int(max_slices))
     ref_fn, ref_info = parse_policy(REFERENCE, env)
-    pol_fn, pol_info = parse_policy(policy, env)
+    parsed = [parse_policy(p, env) for p in policies]
     idx = np.arange(n)
     per = n * len(draws)
+    groups = 1 + len(policies)
     keys = draw_keys(idx, draws)
-    console.print(f"[bold]evaluate[/bold] {policy} on {task}, suite {suite_obj.id}: {n} slices x {len(draws)} draws, "
-                  f"paired with the planner in one batch of {2 * per}")
+    console.print(f"[bold]evaluate[/bold] {', '.join(policies)} on {task}, suite {suite_obj.id}: {n} slices x "
+                  f"{len(draws)} draws, with the planner in one batch of {groups * per}")
     t0 = time.perf_counter()
-    with progress_bar(console, int(env.episode_limit), 2 * per, enabled=progress) as on_chunk:
-        res = print_slices(env, grouped_policy((ref_fn, pol_fn), per), np.tile(idx, 2 * len(draws)),
-                           jax.random.PRNGKey(0), keys=np.concatenate([keys, keys]), keep_deposit=True,
-                           on_chunk=on_chunk)
+    with progress_bar(console, int(env.episode_limit), groups * per, enabled=progress) as on_chunk:
+        res = print_slices(env, grouped_policy((ref_fn, *[fn for fn, _ in parsed]), per),
+                           np.tile(idx, groups * len(draws)), jax.random.PRNGKey(0),
+                           keys=np.concatenate([keys] * groups), keep_deposit=True, on_chunk=on_chunk)
     wall = time.perf_counter() - t0
     errors = deposition.print_errors_um(res, env)
     del res["deposit"], res["target"]
 
-    def grid(name, rows):  # (draws, slices) of a per-print metric, rows = the reference's or the policy's
-        return np.asarray(res[name], np.float64)[rows].reshape(len(draws), n)
+    def grid(name, g):  # (draws, slices) of a per-print metric of group g (0: the planner)
+        return np.asarray(res[name], np.float64)[g * per:(g + 1) * per].reshape(len(draws), n)
 
-    ref_rows, pol_rows = slice(0, per), slice(per, 2 * per)
-    score = suite_score(grid("average_offset_mm", ref_rows), grid("average_offset_mm", pol_rows))
-    record: dict[str, Any] = {
-        "format": FORMAT, "version": VERSION,
-        "policy": {"spec": policy, **pol_info, "digest": policy_digest(policy, pol_info)},
+    common = {
         "reference": {"spec": REFERENCE, **ref_info},
         "task": {"id": task, "family": env.task, "spec": spec(task), "env_overrides": observed,
                  "episode_limit": int(env.episode_limit)},
@@ -175,31 +190,42 @@ def evaluate_on_suite(policy: str, task: str, suite: str, draws: Sequence[int] =
                   "matches_manifest": check["matches_manifest"], "n_slices": n, "complete": n == env.n_slices},
         "draws": draws, "code": code_version(), "device": _device(),
         "date": datetime.date.today().isoformat(), "wall_s": wall, "build_s": build_s,
-        "score": {k: v for k, v in score.items() if k != "per_slice_improvement"},
+        "batch": {"policies": [REFERENCE, *policies], "envs": groups * per},
+        "command": reproduce_command(policies, task, str(suite), draws, observed if env_overrides else None,
+                                     max_slices),
     }
-    if env.task == "infill":
-        h = suite_score(grid("height_std_um", ref_rows), grid("height_std_um", pol_rows))
-        record["height_std_um"] = {k: v for k, v in h.items() if k != "per_slice_improvement"}
-    ref_err, pol_err = errors[:per], errors[per:]
-    record["deposition"] = {"reference": deposition.distribution(np.concatenate(ref_err)),
-                            "policy": deposition.distribution(np.concatenate(pol_err)),
-                            "mean_print_std_um": {"reference": _mean_stat(ref_err, "std_um"),
-                                                  "policy": _mean_stat(pol_err, "std_um")},
-                            "mean_print_skewness": {"reference": _mean_stat(ref_err, "skewness"),
-                                                    "policy": _mean_stat(pol_err, "skewness")}}
-    steps, done = grid("steps", pol_rows), grid("done", pol_rows)
-    record["slices"] = [{
-        "id": env.slices.names[i], "digest": check["digests"][i],
-        "reference_offset_mm": grid("average_offset_mm", ref_rows)[:, i].tolist(),
-        "policy_offset_mm": grid("average_offset_mm", pol_rows)[:, i].tolist(),
-        "improvement_mm": (grid("average_offset_mm", ref_rows) - grid("average_offset_mm", pol_rows))[:, i].tolist(),
-        **({"reference_height_std_um": grid("height_std_um", ref_rows)[:, i].tolist(),
-            "policy_height_std_um": grid("height_std_um", pol_rows)[:, i].tolist()} if env.task == "infill" else {}),
-        "policy_steps": steps[:, i].astype(int).tolist(), "policy_finished": done[:, i].astype(bool).tolist(),
-    } for i in range(n)]
-    record["command"] = reproduce_command(policy, task, str(suite), draws, observed if env_overrides else None,
-                                          max_slices)
-    return record
+    ref_off = grid("average_offset_mm", 0)
+    ref_err = errors[:per]
+    records = []
+    for g, (policy, (_, info)) in enumerate(zip(policies, parsed), start=1):
+        off = grid("average_offset_mm", g)
+        score = suite_score(ref_off, off)
+        pol_err = errors[g * per:(g + 1) * per]
+        record: dict[str, Any] = {
+            "format": FORMAT, "version": VERSION,
+            "policy": {"spec": policy, **info, "digest": policy_digest(policy, info)}, **common,
+            "score": {k: v for k, v in score.items() if k != "per_slice_improvement"},
+        }
+        if env.task == "infill":
+            h = suite_score(grid("height_std_um", 0), grid("height_std_um", g))
+            record["height_std_um"] = {k: v for k, v in h.items() if k != "per_slice_improvement"}
+        record["deposition"] = {
+            "reference": deposition.distribution(np.concatenate(ref_err)),
+            "policy": deposition.distribution(np.concatenate(pol_err)),
+            "mean_print_std_um": {"reference": _mean_stat(ref_err, "std_um"), "policy": _mean_stat(pol_err, "std_um")},
+            "mean_print_skewness": {"reference": _mean_stat(ref_err, "skewness"),
+                                    "policy": _mean_stat(pol_err, "skewness")}}
+        steps, done = grid("steps", g), grid("done", g)
+        record["slices"] = [{
+            "id": env.slices.names[i], "digest": check["digests"][i],
+            "reference_offset_mm": ref_off[:, i].tolist(), "policy_offset_mm": off[:, i].tolist(),
+            "improvement_mm": (ref_off - off)[:, i].tolist(),
+            **({"reference_height_std_um": grid("height_std_um", 0)[:, i].tolist(),
+                "policy_height_std_um": grid("height_std_um", g)[:, i].tolist()} if env.task == "infill" else {}),
+            "policy_steps": steps[:, i].astype(int).tolist(), "policy_finished": done[:, i].astype(bool).tolist(),
+        } for i in range(n)]
+        records.append(record)
+    return records
 
 
 def _mean_stat(per_print: list[np.ndarray], key: str) -> float:
@@ -210,9 +236,13 @@ def _mean_stat(per_print: list[np.ndarray], key: str) -> float:
     return float(np.mean(values)) if values else float("nan")
 
 
-def reproduce_command(policy: str, task: str, suite: str, draws, env_overrides=None, max_slices=None) -> str:
-    """The `diwbench evaluate` command line that makes the record again."""
-    parts = ["diwbench", "evaluate", "--policy", policy, "--task", task, "--suite", suite]
+def reproduce_command(policies: Sequence[str], task: str, suite: str, draws, env_overrides=None,
+                      max_slices=None) -> str:
+    """The `diwbench evaluate` command line that makes the records again (the same batch)."""
+    parts = ["diwbench", "evaluate"]
+    for p in policies:
+        parts += ["--policy", p]
+    parts += ["--task", task, "--suite", suite]
     if list(draws) != list(DEFAULT_DRAWS):
         parts += ["--draws", ",".join(str(d) for d in draws)]
     for k, v in (env_overrides or {}).items():
@@ -222,13 +252,18 @@ def reproduce_command(policy: str, task: str, suite: str, draws, env_overrides=N
     return " ".join(parts)
 
 
-def load_record(path: str | os.PathLike) -> dict[str, Any]:
-    """A submission record from its JSON file; ValueError naming the file if it is not one."""
+def load_records(path: str | os.PathLike) -> list[dict[str, Any]]:
+    """The submission records of a JSON file (one record, or a list of them as `diwbench
+    evaluate` writes for several policies); ValueError naming the file if it holds none."""
     p = Path(path)
     try:
-        rec = json.loads(p.read_text())
+        data = json.loads(p.read_text())
     except (OSError, json.JSONDecodeError, UnicodeDecodeError) as err:
         raise ValueError(f"{p}: not a readable JSON submission record ({err})") from None
+    return [_checked(rec, p) for rec in (data if isinstance(data, list) else [data])]
+
+
+def _checked(rec, p: Path) -> dict[str, Any]:
     if not isinstance(rec, dict) or rec.get("format") != FORMAT:
         raise ValueError(f"{p}: not a diwbench submission record (format {FORMAT!r})")
     if rec.get("version") != VERSION:

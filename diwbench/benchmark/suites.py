@@ -223,17 +223,22 @@ def build_suite(suite: Suite, config: SliceConfig | None = None, data_dir: str |
     if differs:
         raise SuiteError(f"suite {suite.name}: it was frozen with slice settings {suite.slice_config}; this task "
                          f"slices with other values {differs} (frozen, task): its slices would not be the suite's")
-    pairs = resolve_specs(suite, data_dir, family)
-    ds = SliceDataset(suite.name, tuple(spec for _, spec in pairs))
-    slices, report = ds.build("all", config, progress=progress)
-    if report.skipped:
-        name, reason, message = report.skipped[0]
-        raise SuiteError(f"suite {suite.name}: {len(report.skipped)} of its slices did not build, first {name} "
-                         f"({reason}: {message})")
-    from diwbench.data.batch import stack_slices
+    rows = suite.slices if family is None else suite.slices_for(family)
+    cache = _cache_path(suite, config, family)
+    batch = _load_cached(cache, suite, rows)
+    if batch is None:
+        pairs = resolve_specs(suite, data_dir, family)
+        ds = SliceDataset(suite.name, tuple(spec for _, spec in pairs))
+        slices, report = ds.build("all", config, progress=progress)
+        if report.skipped:
+            name, reason, message = report.skipped[0]
+            raise SuiteError(f"suite {suite.name}: {len(report.skipped)} of its slices did not build, first {name} "
+                             f"({reason}: {message})")
+        from diwbench.data.batch import stack_slices
 
-    batch = stack_slices(slices, dataset_id=suite.id)
-    batch = batch.replace(names=tuple(s.id for s, _ in pairs))
+        batch = stack_slices(slices, dataset_id=suite.id).replace(names=tuple(s.id for s, _ in pairs))
+        _save_cached(cache, batch)
+    pairs = [(s, s.spec) for s in rows]
     digests = batch_digests(batch)
     mismatched = {s.id: (s.digest, d) for (s, _), d in zip(pairs, digests) if s.digest != d}
     found = content_digest(digests, suite.name)
@@ -242,6 +247,60 @@ def build_suite(suite: Suite, config: SliceConfig | None = None, data_dir: str |
              "mismatched": mismatched, "content_hash": found,
              "matches_manifest": not mismatched and (not whole or found == suite.content_hash)}
     return batch, check
+
+
+BATCH_FIELDS = ("seg_start", "seg_end", "seg_kind", "seg_role", "seg_valid", "n_segments", "target", "path_image",
+                "outline_length", "target_area", "printed_length", "travel_length", "n_islands", "n_holes")
+
+
+def _cache_path(suite: Suite, config: SliceConfig, family: str | None) -> Path:
+    """Where a suite's built slices are kept between runs: the user cache (`diwbench.user_files`),
+    keyed by what the slices are built from (every slice's spec and digest) and the settings."""
+    import hashlib
+    import json
+
+    from diwbench.data.dataset import config_digest
+    from diwbench.user_files import user_cache_dir
+
+    rows = suite.slices if family is None else suite.slices_for(family)
+    key = hashlib.sha256(json.dumps([r.to_toml() for r in rows], sort_keys=True).encode()).hexdigest()[:16]
+    return user_cache_dir() / "suites" / f"{suite.name}-v{suite.version}-{key}-{config_digest(config)}.npz"
+
+
+def _save_cached(path: Path, batch) -> None:
+    import numpy as np
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
+        np.savez_compressed(tmp, names=np.array(batch.names), **{f: np.asarray(getattr(batch, f)) for f in BATCH_FIELDS},
+                            static=np.array([batch.bed_size_mm, batch.resolution, batch.bead_width_mm]))
+        os.replace(tmp, path)
+    except OSError:  # a read-only cache costs a rebuild next time, nothing else
+        pass
+
+
+def _load_cached(path: Path, suite: Suite, rows):
+    """The cached SliceBatch if it exists and its slices' digests (recomputed from its arrays) are
+    the manifest's; None otherwise (then the slices are built again)."""
+    import numpy as np
+
+    from diwbench.data.batch import SliceBatch
+
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path) as z:
+            bed, res, width = z["static"].tolist()
+            batch = SliceBatch(**{f: z[f] for f in BATCH_FIELDS}, bed_size_mm=float(bed), resolution=int(res),
+                               bead_width_mm=float(width), names=tuple(str(n) for n in z["names"]), dataset_id=suite.id)
+    except (OSError, KeyError, ValueError):
+        return None
+    if list(batch.names) != [s.id for s in rows] or batch_digests(batch) != [s.digest for s in rows]:
+        return None
+    import jax.numpy as jnp
+
+    return batch.replace(**{f: jnp.asarray(getattr(batch, f)) for f in BATCH_FIELDS})
 
 
 def freeze_suite(name: str, source: str, specs: list[SliceSpec], config: SliceConfig, out: str | os.PathLike,

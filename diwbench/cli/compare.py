@@ -17,9 +17,13 @@ from diwbench.cli.arguments import add_env_argument, add_paired_arguments
 from diwbench.control.spec import POLICY_HELP
 
 
-def add_arguments(parser: argparse.ArgumentParser, reference: bool = True) -> None:
+def add_arguments(parser: argparse.ArgumentParser, reference: bool = True, policies: bool = False) -> None:
     parser.add_argument("--task", required=True, help="task id (`diwbench tasks` lists them)")
-    parser.add_argument("--policy", required=True, help=POLICY_HELP)
+    if policies:
+        parser.add_argument("--policy", required=True, action="append",
+                            help=f"{POLICY_HELP}; repeatable with --suite (one batch, one record each)")
+    else:
+        parser.add_argument("--policy", required=True, help=POLICY_HELP)
     if reference:
         parser.add_argument("--reference", default="baseline",
                             help=f"the controller compared against (default baseline, the path planner): {POLICY_HELP}")

@@ -12,7 +12,7 @@ from diwbench.jsonio import add_json_argument
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("records", nargs="+", help="submission record files (JSON)")
+    parser.add_argument("records", nargs="+", help="submission record files (JSON: a record or a list of records)")
     parser.add_argument("--md", metavar="OUT.md", help="write the tables as markdown")
     parser.add_argument("--html", metavar="OUT.html", help="write a static HTML page (tables and figures)")
     add_json_argument(parser, "the ranked entries")
@@ -24,12 +24,12 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from diwbench.benchmark import leaderboard
-    from diwbench.benchmark.submission import load_record
+    from diwbench.benchmark.submission import load_records
     from diwbench.jsonio import emit_json
 
     console = Console(stderr=True)
     try:
-        records = [load_record(p) for p in args.records]
+        records = [rec for p in args.records for rec in load_records(p)]
     except ValueError as err:
         console.print(f"[red]diwbench leaderboard: {err}[/red]")
         return 2
