@@ -9,5 +9,6 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "sim": ("diwbench.bench.sim", "substeps/s of the deposition simulator over pool and batch sizes"),
     "slice": ("diwbench.bench.slice", "slicing time per slice"),
     "env": ("diwbench.bench.env", "control steps/s of a task's environment (observations, rewards, resets)"),
+    "evaluate": ("diwbench.bench.evaluate", "wall time of scoring a policy on a benchmark suite (compile included)"),
     "policy": ("diwbench.bench.policy", "latency (p50/p99 ms) of a trained PPO policy on one observation"),
 }

@@ -24,6 +24,10 @@ def entry(record: dict[str, Any]) -> dict[str, Any]:
     s = record["score"]
     pol = record["policy"]
     name = pol.get("name") or pol["spec"]
+    if pol.get("policy") == "checkpoint":
+        centre = {"path_planner": "on the planner", "flow_estimate": "on the flow-estimate law"}.get(
+            pol.get("action_center"), "")
+        name = f"PPO {centre}, trained on {pol.get('trained_on')}".replace(" ,", ",")
     row = {
         "name": name, "spec": pol["spec"], "policy": pol.get("policy"), "privileged": bool(pol.get("privileged")),
         "task": record["task"]["id"], "suite": record["suite"]["id"], "suite_name": record["suite"]["name"],

@@ -39,7 +39,8 @@ REFERENCE = "baseline"
 
 def code_version() -> dict[str, Any]:
     """The package version and, where the package sits in a git checkout, its commit and
-    whether the working tree had changes."""
+    whether the working tree had changes ($DIWBENCH_COMMIT names the commit of a copy without
+    its .git folder)."""
     import diwbench
 
     out: dict[str, Any] = {"diwbench": diwbench.__version__, "git_commit": None, "git_dirty": None}
@@ -53,6 +54,8 @@ def code_version() -> dict[str, Any]:
             out["git_dirty"] = bool(status.stdout.strip())
     except (OSError, subprocess.TimeoutExpired):
         pass
+    if out["git_commit"] is None and os.environ.get("DIWBENCH_COMMIT"):  # a copy of a checkout without .git
+        out["git_commit"] = os.environ["DIWBENCH_COMMIT"]
     return out
 
 

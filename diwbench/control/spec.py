@@ -192,8 +192,11 @@ def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
         policy = load_policy(text)  # deterministic: the key does not change its actions
         policy.check_env(env)
         key0 = jax.random.PRNGKey(0)
+        hyper = (policy.run or {}).get("hyperparameters") or {}
         return ((lambda obs, key=None: policy.batched(obs, key0 if key is None else key)),
-                {"policy": "checkpoint", "checkpoint": os.path.abspath(text)})
+                {"policy": "checkpoint", "checkpoint": os.path.abspath(text), "step": policy.step,
+                 "trained_on": (policy.run or {}).get("task"), "action_center": hyper.get("action_center"),
+                 "num_timesteps": hyper.get("num_timesteps")})
     raise ValueError(f"policy {text!r}: expected baseline, constant:SPEED,OFFSET, width-feedback[:GAIN], "
                      "width-integral[:GAIN], width-integral-path[:GAIN], flow-estimate[:GAIN], flow-oracle[:SPEED], "
                      "an existing checkpoint directory, a policy bundle file or package.module:factory")
