@@ -37,14 +37,19 @@ def test_move_sends_the_feed_in_mm_per_min():
     ("ok", "ok", None), ("ok N12 P15 B3", "ok", None), ("Resend: 7", "resend", 7), ("rs N7", "resend", 7),
     ("echo:busy: processing", "busy", None), ("Error:Printer halted. kill() called!", "error", None),
     ("start", "start", None), ("X:1.00 Y:2.50 Z:0.25 E:0.00 Count X:0 Y:0 Z:0", "position", (1.0, 2.5, 0.25)),
-    ("echo:Unknown command", "other", None),
+    # the variants other firmwares and OctoPrint's virtual printer send
+    ("ok X:1.5 Y:-2 Z:0.25 E:0.0 Count: A:0 B:0 C:0", "ok", (1.5, -2.0, 0.25)), ("ok T:21.3 /0.0", "ok", None),
+    ("Resend:7", "resend", 7), ("resend: N7", "resend", 7),
+    ("busy: processing", "busy", None), ("busy:processing", "busy", None), ("echo:busy: paused for user", "busy", None),
+    ('echo:Unknown command: "M42 P4 S255"', "error", None), ("!! Move out of range", "error", None),
+    ("wait", "other", None), ("echo:SD card ok", "other", None), ("T:21.30 /0.00 B:21.30 /0.00 @:0", "other", None),
 ])
 def test_replies_are_read(text, kind, extra):
     r = gcode.parse_reply(text)
     assert r.kind == kind
     if kind == "resend":
         assert r.line == extra
-    if kind == "position":
+    if kind in ("position", "ok"):
         assert r.position == extra
 
 
@@ -57,9 +62,11 @@ def test_driver_numbers_lines_and_reads_the_position():
     driver.reset_line_numbers()
     driver.move_to((10.0, 20.0, 0.3), feed_mm_s=2.0)
     assert driver.position() == (10.0, 20.0, 0.3)
+    driver.wait_for_moves()
     assert fake.moves[-1].feed_mm_s == pytest.approx(2.0)
     sent = [t for d, t in lines if d == ">"]
     assert sent[0].startswith("N0 M110 N0*") and sent[1].startswith("N1 G1 X10.000") and sent[2].startswith("N2 M114*")
+    assert ("<", "ok") in lines
 
 
 def test_a_damaged_line_is_sent_again_and_runs_once():
@@ -68,6 +75,7 @@ def test_a_damaged_line_is_sent_again_and_runs_once():
     driver.reset_line_numbers()
     for x in (1.0, 2.0, 3.0):
         driver.move_to((x, 0.0, 0.2), 1.0)
+    driver.wait_for_moves()
     assert fake.resends == 1 and driver.resends == 1
     assert [m.x for m in fake.moves] == [1.0, 2.0, 3.0]  # line 2 ran once, after its resend
 
@@ -90,7 +98,10 @@ def test_a_silent_printer_times_out_naming_the_command():
 def test_a_halted_printer_raises_with_its_message():
     driver = PrinterDriver(FakeMarlin(halt_after=0))
     driver.reset_line_numbers()
-    with pytest.raises(PrinterError, match="failed 'G28' .*Printer halted"):
+    with pytest.raises(PrinterError, match="halted while running 'G28' .*Printer halted"):
+        driver.send("G28")
+    assert driver.halted
+    with pytest.raises(PrinterError, match="the printer is halted"):  # nothing more is sent
         driver.send("G28")
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import os
 
 from diwbench.jsonio import emit_json
 
@@ -70,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
 
     import diwbench
     from diwbench.printer import PrinterDriver, PrinterError, PrinterProfile, load_profile
-    from diwbench.printer.session import print_slice
+    from diwbench.printer.session import PrintSession, sigterm_raises
     from diwbench.recording import PrintLogError
 
     console = Console(stderr=True)
@@ -79,34 +80,93 @@ def run(args: argparse.Namespace) -> int:
         env = diwbench.make(args.task, **overrides)
         if not 0 <= args.slice < env.n_slices:
             raise ValueError(f"--slice must be in [0, {env.n_slices}) for {args.task} ({env.split}), got {args.slice}")
+        if args.max_steps is not None and args.max_steps < 1:
+            raise ValueError(f"--max-steps must be a whole number >= 1, got {args.max_steps}")
         actions, info = open_loop_actions(args.policy, env)
         extra = {"port": args.port, "baud": args.baud}
         profile = (load_profile(args.profile, **extra) if args.profile
                    else PrinterProfile(**{k: v for k, v in extra.items() if v is not None}))
+        session = PrintSession(profile, env, args.slice, actions, max_steps=args.max_steps, policy_name=args.policy)
     except (ValueError, PrintLogError) as err:
         console.print(f"[red]diwbench print: {err}[/red]")
         return 2
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     log_path = args.log or f"logs/{args.task}-slice{args.slice}-{stamp}.mcap"
-    limit = args.max_steps or env.episode_limit
-    outcome = {"task": args.task, "slice": args.slice, "split": env.split, "port": profile.port, **info}
+    outcome = {"task": args.task, "slice": args.slice, "split": env.split, "port": profile.port, **info,
+               "connected": False, "resends": 0}
+    # the log first: every attempt leaves one, also one whose port never opens
     try:
-        with PrinterDriver.open(profile.port, profile.baud, reply_timeout_s=profile.reply_timeout_s,
-                                max_resends=profile.max_resends) as printer, \
-                Progress(TextColumn("[bold]printing"), BarColumn(), MofNCompleteColumn(), TextColumn("steps"),
-                         TimeElapsedColumn(), console=console, disable=args.no_progress) as bar:
-            task = bar.add_task("print", total=limit)
-            res = print_slice(printer, profile, env, args.slice, actions, log_path=log_path, max_steps=limit,
-                              policy_name=args.policy, on_step=lambda t, n: bar.update(task, completed=t),
-                              metadata={"env_overrides": overrides, "seed": None})
-            outcome.update(res, resends=printer.resends)
-    except PrinterError as err:
-        console.print(f"[red]diwbench print: {err}[/red]\nthe dispenser was switched off; the log is {log_path}")
+        log = session.open_log(log_path, env_overrides=overrides, seed=None)
+    except OSError as err:
+        console.print(f"[red]diwbench print: cannot write the log {log_path}: {err}; nothing was sent[/red]")
         return 1
-    except KeyboardInterrupt:
-        console.print(f"[yellow]diwbench print: stopped; the dispenser was switched off; the log is {log_path}[/yellow]")
-        return 130
-    if not emit_json(args.json, outcome):
-        console.print(f"{args.task} slice {args.slice} on {profile.port}: {outcome['steps']} steps, "
-                      f"{'finished' if outcome['finished'] else 'not finished'}; log {log_path}")
-    return 0
+    printer = None
+    code = 0
+    try:
+        with sigterm_raises():  # SIGTERM stops the print as Ctrl-C does, from the first byte sent
+            try:
+                printer = PrinterDriver.open(profile.port, profile.baud, reply_timeout_s=profile.reply_timeout_s,
+                                             max_resends=profile.max_resends, boot_wait_s=profile.boot_wait_s,
+                                             limits_mm=profile.limits_mm)
+            except BaseException as err:
+                log.write_summary(steps=0, finished=False, error=f"not connected: {type(err).__name__}: {err}")
+                log.close()
+                raise
+            outcome["connected"] = True
+            with Progress(TextColumn("[bold]printing"), BarColumn(), MofNCompleteColumn(), TextColumn("steps"),
+                          TimeElapsedColumn(), console=console, disable=args.no_progress) as bar:
+                task = bar.add_task("print", total=session.limit)
+                session.on_step = lambda t, n: bar.update(task, completed=t)
+                session.run(printer, log)
+    except PrinterError as err:
+        console.print(f"[red]diwbench print: {err}[/red]")
+        code = 1
+    except KeyboardInterrupt as err:
+        console.print(f"[yellow]diwbench print: {err or 'stopped (Ctrl-C)'}[/yellow]")
+        code = 130
+    except Exception as err:  # noqa: BLE001 - reported with what became of the printer and the log
+        console.print(f"[red]diwbench print: {type(err).__name__}: {err}[/red]")
+        code = 1
+    finally:
+        if printer is not None:
+            outcome["resends"] = printer.resends
+            printer.close()
+    outcome.update(session.outcome, log=log_path)
+    outcome["log_complete"] = _log_is_complete(log_path)
+    message = end_message(outcome)
+    emit_json(args.json, {**outcome, "exit_code": code, "message": message})
+    style = "green" if code == 0 and outcome["finished"] else ("yellow" if code in (0, 130) else "red")
+    console.print(f"[{style}]{message}[/{style}]")  # on stderr, beside any JSON on stdout
+    return code
+
+
+def _log_is_complete(path: str) -> bool:
+    from diwbench.recording import PrintLogError, read_print_log
+
+    try:
+        return bool(read_print_log(path).complete)
+    except (PrintLogError, OSError, ValueError):
+        return False
+
+
+def end_message(outcome: dict) -> str:
+    """What became of the print, the printer and the log, in words, from what is known (a
+    session's outcome, whether the port opened, whether the log reads back whole)."""
+    from diwbench.printer.session import describe_stop
+
+    steps = outcome.get("steps", 0)
+    if not outcome.get("connected"):
+        printer = "the printer was not connected, so nothing was sent to it"
+    elif outcome.get("error") is None and outcome.get("stop"):
+        ended = "printed to the route's end" if outcome.get("finished") else "stopped at the step limit"
+        printer = f"{ended} after {steps} steps; {describe_stop(outcome['stop'])}"
+    else:
+        printer = f"stopped after {steps} steps; {describe_stop(outcome.get('stop'))}"
+    log = outcome.get("log")
+    if outcome.get("log_complete"):
+        where = f"the log is {log}"
+    elif log and os.path.exists(log):
+        where = f"the log {log} is incomplete (`diwbench log {log}` reads what it holds)"
+    else:
+        where = "no log was written"
+    return f"{printer}; {where}"

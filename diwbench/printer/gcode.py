@@ -58,9 +58,11 @@ def move(x_mm: float, y_mm: float, z_mm: float, feed_mm_s: float) -> str:
 
 @dataclass(frozen=True)
 class Reply:
-    """One line from the firmware. kind: "ok", "resend" (line = the number it wants), "busy",
-    "error" (text says what), "position" (position = (x, y, z) mm), "start" (it reset), or
-    "other" (echo and the like)."""
+    """One line from the firmware. kind: "ok" (it took the line; position set when the ok
+    carries one, as `ok X:.. Y:.. Z:..`), "resend" (line = the number it wants), "busy" (it is
+    working: keep waiting), "error" (text says what; see `is_line_error`, `is_halt`), "position"
+    (position = (x, y, z) mm, an M114 report), "start" (it has just booted or reset), or
+    "other" (echo, `wait`, temperatures and the like)."""
 
     kind: str
     text: str
@@ -68,31 +70,61 @@ class Reply:
     position: tuple[float, float, float] | None = None
 
 
-_POSITION = re.compile(r"X:\s*(-?[\d.]+)\s+Y:\s*(-?[\d.]+)\s+Z:\s*(-?[\d.]+)")
+_NUMBER = r"([-+]?\d+(?:\.\d*)?|[-+]?\.\d+)"
+_POSITION = re.compile(rf"\bX:\s*{_NUMBER}\s+Y:\s*{_NUMBER}\s+Z:\s*{_NUMBER}")
+_RESEND = re.compile(r"(?:resend|rs)\s*:?\s*N?:?\s*(\d+)", flags=re.IGNORECASE)
+# Marlin's host keepalive is "echo:busy: processing" (or "paused for user", "paused for input");
+# other firmwares and simulators drop the echo: or the space ("busy:processing")
+_BUSY = re.compile(r"(?:echo:\s*)?busy\b", flags=re.IGNORECASE)
+
+
+def _position(text: str) -> tuple[float, float, float] | None:
+    m = _POSITION.search(text)
+    return None if m is None else (float(m.group(1)), float(m.group(2)), float(m.group(3)))
 
 
 def parse_reply(text: str) -> Reply:
     """The meaning of one firmware line (see `Reply`)."""
     t = text.strip()
     low = t.lower()
-    if low.startswith("ok"):
-        return Reply("ok", t)
-    m = re.match(r"(?:resend|rs)[:\s]\s*N?(\d+)", t, flags=re.IGNORECASE)
+    if low == "ok" or low.startswith("ok ") or low.startswith("ok:"):
+        # Marlin's ADVANCED_OK ("ok N12 P15 B3"), temperatures ("ok T:21.3 /0.0") or, in some
+        # firmwares and OctoPrint's virtual printer, M114's position on the ok line itself
+        return Reply("ok", t, position=_position(t[2:]) if "X:" in t else None)
+    m = _RESEND.match(t)
     if m:
         return Reply("resend", t, line=int(m.group(1)))
-    if low.startswith("echo:busy"):
+    if _BUSY.match(t):
         return Reply("busy", t)
-    if low.startswith(("error", "!!")):
+    if low.startswith(("error", "!!", "fatal", "echo:unknown command", "unknown command")):
         return Reply("error", t)
     if low == "start":
         return Reply("start", t)
-    m = _POSITION.match(t)
-    if m:
-        return Reply("position", t, position=(float(m.group(1)), float(m.group(2)), float(m.group(3))))
+    pos = _position(t) if t.startswith("X:") else None
+    if pos is not None:
+        return Reply("position", t, position=pos)
     return Reply("other", t)
 
 
 def is_line_error(reply: Reply) -> bool:
-    """A firmware error about a damaged or out-of-order line, which a resend answers (not a halt)."""
+    """A firmware error about a damaged or out-of-order line, which the resend request after it
+    answers (not a failed command): Marlin's "checksum mismatch", "Line Number is not Last Line
+    Number+1", "No Checksum with line number", and OctoPrint's virtual printer's "expected line"."""
     low = reply.text.lower()
-    return reply.kind == "error" and ("checksum" in low or "line number" in low or "last line" in low)
+    return reply.kind == "error" and ("checksum" in low or "line number" in low or "last line" in low
+                                      or "expected line" in low)
+
+
+def is_halt(reply: Reply) -> bool:
+    """An error after which the firmware takes no more commands until it is reset (Marlin's
+    kill(): "Printer halted. kill() called!", "Printer stopped due to errors"; an emergency stop;
+    Klipper's shutdown; Repetier's "fatal:")."""
+    low = reply.text.lower()
+    return reply.kind == "error" and (low.startswith("fatal") or any(
+        w in low for w in ("halted", "kill", "stopped", "shutdown", "emergency")))
+
+
+def is_unknown_command(reply: Reply) -> bool:
+    """The firmware does not know the command (Marlin: `echo:Unknown command: "M42 P4 S255"`, a
+    firmware built without it)."""
+    return reply.kind == "error" and "unknown command" in reply.text.lower()
