@@ -5,7 +5,7 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: demo test test-fast lint bench-sim proof clean
+.PHONY: demo test test-fast lint bench-sim proof clean printer-test-env
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -15,6 +15,21 @@ $(VENV)/.installed: pyproject.toml
 
 demo: $(VENV)/.installed
 	$(PY) -m diwbench demo --out out/demo --json out/demo/summary.json
+
+# OctoPrint's virtual printer, an independent Marlin simulator that tests/test_printer_pty.py
+# drives over a pseudo-terminal: the `printer-test` extra's packages, in a venv of their own
+# (OctoPrint pins versions of rich, Flask, ... that the project's venv need not share). The
+# tests find it through DIWBENCH_OCTOPRINT_PYTHON, and skip, saying so, without it.
+PRINTER_TEST_VENV ?= .venv-printer-test
+export DIWBENCH_OCTOPRINT_PYTHON ?= $(if $(wildcard $(PRINTER_TEST_VENV)/bin/python),$(abspath $(PRINTER_TEST_VENV)/bin/python),)
+
+$(PRINTER_TEST_VENV)/.installed: pyproject.toml $(VENV)/.installed
+	$(PY) -m venv $(PRINTER_TEST_VENV)
+	$(PRINTER_TEST_VENV)/bin/python -m pip install -q $$($(PY) -c "import tomllib; \
+		print(' '.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['optional-dependencies']['printer-test']))")
+	touch $@
+
+printer-test-env: $(PRINTER_TEST_VENV)/.installed
 
 # The suite runs on TEST_WORKERS pytest-xdist workers, one test file each at a time (files share
 # their compiled functions); TEST_WORKERS=auto uses every core, 0 runs in this process.
@@ -46,4 +61,4 @@ proof: $(VENV)/.installed
 	$(PY) -m diwbench bench policy --checkpoint $(RUN) --json $(RUN)/latency.json
 
 clean:
-	rm -rf $(VENV) out
+	rm -rf $(VENV) $(PRINTER_TEST_VENV) out

@@ -266,3 +266,229 @@ def test_print_command_refuses_what_it_cannot_run(policy, message, capsys):
     assert main(["print", "--task", "Outline-Tiny-v0", "--policy", policy, "--port", "fake://"]) == 2
     err = " ".join(capsys.readouterr().err.split())
     assert message in err and "Traceback" not in err
+
+
+# every end of a print leaves the printer safe ----------------------------------------------------
+
+def _session(tiny_env, url="fake://", profile=None, reply_timeout_s=10.0, on_line=None, **kwargs):
+    """A driver on the stand-in, the path planner's actions and a session (not yet run)."""
+    from diwbench.cli.print_cmd import open_loop_actions
+    from diwbench.printer.session import PrintSession
+
+    actions, _ = open_loop_actions("baseline", tiny_env)
+    profile = profile or PrinterProfile()
+    driver = PrinterDriver.open(url, reply_timeout_s=reply_timeout_s, on_line=on_line, boot_wait_s=0,
+                                limits_mm=profile.limits_mm)
+    return driver, PrintSession(profile, tiny_env, 0, kwargs.pop("actions", actions), **kwargs)
+
+
+def _left_safe(fake, env):
+    fake.close()  # the printer finishes what it had queued
+    return not fake.dispensing and fake.position[2] > env.sim.config.print_height_mm + 0.5
+
+
+def test_a_print_that_ends_at_its_step_limit_switches_the_dispenser_off_and_lifts(tiny_env, tmp_path):
+    from diwbench.recording import read_print_log
+
+    driver, session = _session(tiny_env, max_steps=5)
+    out = session.run(driver, session.open_log(str(tmp_path / "p.mcap")))
+    assert out["steps"] == 5 and not out["finished"] and out["ended_by"] == "step limit"
+    assert _left_safe(driver.transport, tiny_env) and out["stop"]["dispenser_off"] and out["stop"]["lifted"]
+    assert "step limit (5)" in read_print_log(tmp_path / "p.mcap").summary["error"]
+
+
+def test_ink_flows_exactly_on_the_print_moves(tiny_env):
+    """Marlin's M42 switches at once; the session waits for the queued moves (M400) before each
+    switch, so every move with ink is a print move at the print height and every print move has
+    ink. The stand-in models M42 as Marlin does: without the waits, ink would flow during the
+    travel and stop short, and this test sees it."""
+    z = tiny_env.sim.config.print_height_mm
+
+    def moves(profile, url="fake://"):
+        driver, session = _session(tiny_env, url=url, profile=profile)
+        out = session.run(driver)
+        driver.transport.close()
+        return out, driver.transport.moves
+
+    out, ms = moves(PrinterProfile())
+    inked = [m for m in ms if m.dispensing]
+    at_print_height = [m for m in ms if abs(m.z - z) < 1e-3]
+    assert len(inked) == out["steps"] and all(abs(m.z - z) < 1e-3 for m in inked)
+    # the descents end at the print height without ink: every other move there has it
+    assert len(at_print_height) - len(inked) == 2
+    # a profile that claims M42 is planned with the moves (it is not): ink during travel
+    _, ms = moves(PrinterProfile(dispense_synchronised=True))
+    assert any(m.dispensing and m.z > z + 0.5 for m in ms)
+    # a planned output (a fan pin, M106/M107) needs no waits
+    out, ms = moves(PrinterProfile(dispense_on="M106 S255", dispense_off="M107", dispense_synchronised=True),
+                    url="fake://?dispense_on=M106+S255&dispense_off=M107")
+    assert len([m for m in ms if m.dispensing]) == out["steps"]
+
+
+def _stop_signal_mid_print(tiny_env, tmp_path, kill):
+    from diwbench.recording import read_print_log
+
+    def actions(t):
+        if t == 5:
+            kill()
+        return np.zeros(2, np.float32)
+
+    driver, session = _session(tiny_env, actions=actions)
+    with pytest.raises(KeyboardInterrupt) as err:
+        session.run(driver, session.open_log(str(tmp_path / "p.mcap")))
+    log = read_print_log(tmp_path / "p.mcap")
+    assert _left_safe(driver.transport, tiny_env)
+    assert log.complete and log.steps == 5 and "the dispenser was switched off and the nozzle lifted" in log.summary["error"]
+    return err.value, log
+
+
+def test_ctrl_c_mid_print_stops_safely(tiny_env, tmp_path):
+    def ctrl_c():
+        raise KeyboardInterrupt
+
+    _, log = _stop_signal_mid_print(tiny_env, tmp_path, ctrl_c)
+    assert log.summary["error"].startswith("KeyboardInterrupt")
+
+
+def test_sigterm_mid_print_stops_safely_and_closes_the_log(tiny_env, tmp_path):
+    import os
+    import signal
+
+    from diwbench.printer.session import PrintInterrupted
+
+    err, log = _stop_signal_mid_print(tiny_env, tmp_path, lambda: os.kill(os.getpid(), signal.SIGTERM))
+    assert isinstance(err, PrintInterrupted) and "SIGTERM" in log.summary["error"]
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the handler is put back
+
+
+@pytest.mark.parametrize("second", ["ctrl-c", "sigterm"])
+def test_a_second_stop_signal_during_the_safe_stop_sends_m112(tiny_env, tmp_path, second):
+    import os
+    import signal
+
+    from diwbench.recording import read_print_log
+
+    state = {"stopping": False}
+
+    def on_line(direction, text):  # the safe stop's resync is under way: a second signal
+        if state["stopping"] and direction == ">" and "M110" in text:
+            state["stopping"] = False
+            if second == "ctrl-c":
+                raise KeyboardInterrupt
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    def actions(t):
+        if t == 3:
+            state["stopping"] = True
+            raise KeyboardInterrupt
+        return np.zeros(2, np.float32)
+
+    driver, session = _session(tiny_env, actions=actions, on_line=on_line)
+    with pytest.raises(KeyboardInterrupt):
+        session.run(driver, session.open_log(str(tmp_path / "p.mcap")))
+    fake = driver.transport
+    assert "M112" in fake.received and fake.halted and not fake.dispensing
+    assert session.outcome["stop"]["emergency_stop"]
+    log = read_print_log(tmp_path / "p.mcap")
+    assert log.complete and "emergency stop (M112) was sent" in log.summary["error"]
+
+
+def test_the_safe_stop_reads_its_own_replies_not_stale_ones(tiny_env):
+    """Ctrl-C while the driver waits for a move's ok leaves that ok unread: the stop must drop
+    it, not take it for its own (which would leave every later reply one behind)."""
+    driver, session = _session(tiny_env)
+    fake = driver.transport
+    real_readline = fake.readline
+    state = {"armed": True}
+
+    def readline():
+        if state["armed"] and len(fake.commands) > 12:  # a print move's ok is waiting
+            state["armed"] = False
+            raise KeyboardInterrupt
+        return real_readline()
+
+    fake.readline = readline
+    with pytest.raises(KeyboardInterrupt):
+        session.run(driver)
+    assert session.outcome["stop"]["dispenser_off"] and not fake.dispensing
+    assert not fake._out  # every reply was read, each by the command it answers
+
+
+def test_after_a_lost_line_the_stop_sends_no_print_move_before_the_dispenser_off(tiny_env):
+    """A print move is lost on the wire (line 10); the driver times out. The stop restarts the
+    numbering instead of answering the firmware's request for line 10 with that move."""
+    driver, session = _session(tiny_env, url="fake://?drop_lines=10", reply_timeout_s=0.3)
+    fake = driver.transport
+    with pytest.raises(PrinterError, match="line 10"):
+        session.run(driver)
+    done = len(fake.commands)
+    assert session.outcome["stop"]["dispenser_off"]
+    after = fake.commands[fake.commands.index("M114"):]
+    assert after[1] == PrinterProfile().dispense_off and not any(c.startswith("G1 X") for c in after)
+    assert done == len(fake.commands)
+
+
+def test_a_printer_that_halts_is_reported_as_not_made_safe(tiny_env, tmp_path):
+    from diwbench.recording import read_print_log
+
+    driver, session = _session(tiny_env, url="fake://?halt_after=12")
+    with pytest.raises(PrinterError, match="halted"):
+        session.run(driver, session.open_log(str(tmp_path / "p.mcap")))
+    stop = session.outcome["stop"]
+    assert not stop["dispenser_off"] and "halted" in stop["problem"]
+    assert "could NOT be confirmed off" in read_print_log(tmp_path / "p.mcap").summary["error"]
+
+
+def test_a_firmware_without_the_dispenser_command_stops_the_print_naming_the_key(tiny_env):
+    driver, session = _session(tiny_env, url="fake://?unknown=M42")
+    with pytest.raises(PrinterError, match="does not know 'M42 P4 S255'.*the profile's dispense_on"):
+        session.run(driver)
+
+
+def test_a_print_that_would_leave_the_machine_is_refused_before_anything_is_sent(tiny_env):
+    from diwbench.printer.session import PrintSession
+
+    profile = PrinterProfile(bed_origin_mm=(98.0, 10.0, 0.0), machine_max_mm=(100.0, 100.0, 100.0))
+    with pytest.raises(ValueError, match=r"would go to x = .*outside the machine's travel \[0, 100\].*bed_origin_mm"):
+        PrintSession(profile, tiny_env, 0, lambda t: np.zeros(2))
+
+
+def test_a_bed_origin_off_the_machine_is_refused_naming_the_key(tmp_path):
+    f = tmp_path / "printer.toml"
+    f.write_text("bed_origin_mm = [500.0, 10.0, -4.7]\nmachine_max_mm = [300, 300, 200]\n")
+    with pytest.raises(ValueError, match=r"printer.toml: bed_origin_mm \[500.0, 10.0, -4.7\] is off the machine: x = 500"):
+        load_profile(f)
+
+
+# the command's end message --------------------------------------------------------------------
+
+def _print_cli(tmp_path, *extra):
+    from diwbench.cli import main
+
+    out = tmp_path / "print.json"
+    code = main(["print", "--task", "Outline-Tiny-v0", "--slice", "2", "--no-progress", "--log",
+                 str(tmp_path / "p.mcap"), "--json", str(out), *extra])
+    return code, json.loads(out.read_text())
+
+
+def test_a_damaged_first_m110_still_prints_and_logs(tmp_path):
+    code, s = _print_cli(tmp_path, "--port", "fake://?corrupt_lines=0")
+    assert code == 0 and s["finished"] and s["resends"] == 1 and s["log_complete"]
+    assert "printed to the route's end" in s["message"] and "the log is" in s["message"]
+
+
+def test_a_port_that_never_opens_says_so_and_logs_the_attempt(tmp_path, capsys):
+    from diwbench.recording import read_print_log
+
+    code, s = _print_cli(tmp_path, "--port", "/dev/no-such-tty")
+    err = capsys.readouterr().err
+    assert code == 1 and not s["connected"] and "nothing was sent" in s["message"] and "switched off" not in err
+    assert "Traceback" not in err
+    assert "not connected" in read_print_log(tmp_path / "p.mcap").summary["error"]
+
+
+def test_a_halt_is_not_reported_as_a_safe_stop(tmp_path, capsys):
+    code, s = _print_cli(tmp_path, "--port", "fake://?halt_after=8")
+    err = " ".join(capsys.readouterr().err.split())
+    assert code == 1 and "could NOT be confirmed off" in s["message"] and "could NOT be confirmed off" in err
+    assert "dispenser was switched off" not in err

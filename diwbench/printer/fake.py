@@ -24,6 +24,7 @@ Faults and variants, as keywords or as the options of a `fake://` URL
 
 | option | meaning |
 | --- | --- |
+| `dispense_on=M106+S255`, `dispense_off=M107` | the commands that switch its dispenser (default `M42 P4 S255` / `M42 P4 S0`) |
 | `corrupt_lines=2,7` | these line numbers arrive damaged, once each |
 | `drop_lines=4` | these line numbers are lost on the wire, once each (no reply at all) |
 | `silent_after=N` | after N executed commands, answer nothing |
@@ -71,7 +72,7 @@ def _flag(text: str) -> bool:
 
 
 # option -> how its URL value is read
-_URL_OPTIONS = {"corrupt_lines": _ints, "drop_lines": _ints, "silent_after": int, "halt_after": int,
+_URL_OPTIONS = {"dispense_on": str, "dispense_off": str, "corrupt_lines": _ints, "drop_lines": _ints, "silent_after": int, "halt_after": int,
                 "unknown": _words, "boot_s": float, "split_replies": _flag, "planner_moves": int}
 
 # Marlin plans its fan outputs with the moves; every other output switches at once

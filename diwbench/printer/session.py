@@ -173,7 +173,7 @@ class PrintSession:
         s = route.first_s
         start_xy = np.asarray(route_lib.point_at(route, s)[0])
         t0 = self.clock()
-        for line in p.start_gcode:
+        for line in (*p.start_gcode, "G21", "G90"):  # the moves below are absolute, in mm, whatever the start left
             printer.send(line)
         self._move(printer, start_xy, lifted_z, p.travel_feed_mm_s)
         self._move(printer, start_xy, z_print, p.travel_feed_mm_s)
