@@ -393,9 +393,11 @@ def test_a_second_stop_signal_during_the_safe_stop_sends_m112(tiny_env, tmp_path
     assert log.complete and "emergency stop (M112) was sent" in log.summary["error"]
 
 
-def test_the_safe_stop_reads_its_own_replies_not_stale_ones(tiny_env):
-    """Ctrl-C while the driver waits for a move's ok leaves that ok unread: the stop must drop
-    it, not take it for its own (which would leave every later reply one behind)."""
+@pytest.mark.parametrize("stale", [None, "Error:a stale failure of an earlier line"])
+def test_the_safe_stop_reads_its_own_replies_not_stale_ones(tiny_env, stale):
+    """Ctrl-C while the driver waits for a move's ok leaves that ok (and whatever came with it,
+    an error say) unread: the stop must drop them, not take them for its own replies (which
+    would leave every later reply one behind, or fail the stop)."""
     driver, session = _session(tiny_env)
     fake = driver.transport
     real_readline = fake.readline
@@ -404,13 +406,16 @@ def test_the_safe_stop_reads_its_own_replies_not_stale_ones(tiny_env):
     def readline():
         if state["armed"] and len(fake.commands) > 12:  # a print move's ok is waiting
             state["armed"] = False
+            if stale:
+                fake._out.append(f"{stale}\n".encode())  # after the ok it follows
             raise KeyboardInterrupt
         return real_readline()
 
     fake.readline = readline
     with pytest.raises(KeyboardInterrupt):
         session.run(driver)
-    assert session.outcome["stop"]["dispenser_off"] and not fake.dispensing
+    assert session.outcome["stop"]["dispenser_off"] and not session.outcome["stop"]["emergency_stop"]
+    assert not fake.dispensing
     assert not fake._out  # every reply was read, each by the command it answers
 
 
@@ -421,11 +426,9 @@ def test_after_a_lost_line_the_stop_sends_no_print_move_before_the_dispenser_off
     fake = driver.transport
     with pytest.raises(PrinterError, match="line 10"):
         session.run(driver)
-    done = len(fake.commands)
     assert session.outcome["stop"]["dispenser_off"]
-    after = fake.commands[fake.commands.index("M114"):]
-    assert after[1] == PrinterProfile().dispense_off and not any(c.startswith("G1 X") for c in after)
-    assert done == len(fake.commands)
+    after = fake.commands[fake.commands.index(PrinterProfile().dispense_on) + 1:]  # line 10 came right after it
+    assert after[:2] == ["M114", PrinterProfile().dispense_off] and not any(c.startswith("G1 X") for c in after)
 
 
 def test_a_printer_that_halts_is_reported_as_not_made_safe(tiny_env, tmp_path):

@@ -155,6 +155,7 @@ def test_a_damaged_first_m110_is_sent_again():
     """The M110 N0 that starts the numbering arrives damaged: the firmware asks for a line the
     driver has not numbered yet; the M110 itself goes out again."""
     fake = FakeMarlin(corrupt_lines=(0,))
+    fake.last_line = 41  # where an earlier host left its numbering: without the M110, line 1 is refused
     driver = PrinterDriver(fake)
     driver.connect(boot_wait_s=0.0)
     driver.send("G28")
