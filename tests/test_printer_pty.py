@@ -75,7 +75,8 @@ class OctoPrintPort:
     def __init__(self, settings: dict):
         python = _octoprint_python()
         if python is None:
-            pytest.skip("OctoPrint's virtual printer is not installed: pip install -e '.[printer-test]', or set "
+            pytest.skip("OctoPrint's virtual printer is not installed: make printer-test-env (or pip install -e "
+                        "'.[printer-test]'), or set "
                         "DIWBENCH_OCTOPRINT_PYTHON to a Python that has OctoPrint")
         # no idle `wait` chatter, no simulated errors unless a test asks, moves 10x faster
         values = {"simulated_errors": [], "sendWait": False, **settings}
