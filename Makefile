@@ -5,7 +5,7 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: demo test test-fast lint bench-sim proof clean printer-test-env
+.PHONY: demo test test-fast lint bench-sim proof leaderboard clean printer-test-env
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -59,6 +59,25 @@ proof: $(VENV)/.installed
 	$(PY) -m baselines.brax_ppo eval --checkpoint $(RUN) --split heldout \
 		--json $(RUN)/eval_heldout.json --png $(RUN)/eval_heldout.png
 	$(PY) -m diwbench bench policy --checkpoint $(RUN) --json $(RUN)/latency.json
+
+# The leaderboard's records of the built-in controllers (docs/leaderboard.md) on every suite, and
+# the page. One GPU takes minutes; RECORDS collects the JSON records (one file per task, suite
+# and group of controllers that share a batch), LEADERBOARD_ARGS adds more records (e.g. PPO's).
+RECORDS ?= docs/leaderboard/records
+SUITES ?= thingi10k abc procedural-heldout
+FE_OBS := --env observe_action=true --env action_history=6 --env observe_bead=true --env deposit_view=height --env bead_mask_overlap=true
+leaderboard: $(VENV)/.installed
+	mkdir -p $(RECORDS)
+	for s in $(SUITES); do \
+	  $(PY) -m diwbench evaluate --task Outline-Noisy-v1 --suite $$s --policy width-feedback --policy flow-oracle \
+	    --json $(RECORDS)/Outline-Noisy-v1-$$s-laws.json --no-progress && \
+	  $(PY) -m diwbench evaluate --task Outline-Noisy-v1 --suite $$s --policy flow-estimate $(FE_OBS) \
+	    --json $(RECORDS)/Outline-Noisy-v1-$$s-flow-estimate.json --no-progress && \
+	  $(PY) -m diwbench evaluate --task Infill-Noisy-v1 --suite $$s --policy flow-oracle \
+	    --json $(RECORDS)/Infill-Noisy-v1-$$s-oracle.json --no-progress || exit 1; \
+	done
+	$(PY) -m diwbench leaderboard $(RECORDS)/*.json $(LEADERBOARD_ARGS) --md $(RECORDS)/../leaderboard.md.part \
+	  --html $(RECORDS)/../index.html
 
 clean:
 	rm -rf $(VENV) $(PRINTER_TEST_VENV) out
