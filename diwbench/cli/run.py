@@ -4,6 +4,12 @@
     diwbench run --task Outline-Noisy-v0 --policy constant:1.2,0.05 --slice 0 --video out/run.mp4
     diwbench run --task Outline-Noisy-v0 --policy runs/ppo/ --slice 0     # a PPO checkpoint
     diwbench run --task Outline-Tiny-Noisy-v0 --slice 0 --log logs/print.mcap   # log it (MCAP), see diwbench replay
+    diwbench run --task Outline-Tiny-Noisy-v0 --slice 0 --log                   # logs/<task>-slice0-s0-<UTC>.mcap
+
+The log is written step by step while the print runs: a print that is killed leaves every step
+done before (`diwbench log --recover` makes such a file whole for other MCAP tools); Ctrl-C or
+SIGTERM closes it with a summary that says so. An existing log is never written over without
+--force.
 
 POLICY: a controller by name (`diwbench.control.spec`): `baseline` (the calibrated path planner),
 `constant:SPEED_MM_S,OFFSET_MM`, `width-feedback[:GAIN]`, `width-integral[:GAIN]`,
@@ -15,10 +21,54 @@ controller needs.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import signal
 
 from diwbench.control.spec import POLICY_HELP, env_overrides_for, parse_policy
 from diwbench.jsonio import write_json
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number of steps >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number of steps >= 1, got {value}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer seed in [0, 2**32), got {text!r}") from None
+    if not 0 <= value < 2**32:
+        raise argparse.ArgumentTypeError(f"expected an integer seed in [0, 2**32), got {value}")
+    return value
+
+
+class Terminated(Exception):
+    """SIGTERM arrived during the print."""
+
+
+@contextlib.contextmanager
+def _sigterm_raises():
+    """SIGTERM raises Terminated in the main thread while the block runs, so that what it has
+    open (the log) closes with a summary that says why the print stopped."""
+    def handler(signum, frame):
+        raise Terminated("terminated by SIGTERM")
+
+    try:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread: leave SIGTERM as it is
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -26,13 +76,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", default="baseline", help=POLICY_HELP)
     parser.add_argument("--slice", type=int, default=0, help="index of the slice in the task's split (default 0)")
     parser.add_argument("--split", default=None, help="override the task's split (train, held_out, all)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the flow-noise draw")
-    parser.add_argument("--max-steps", type=int, default=None, help="step limit (default: the task's episode_limit)")
+    parser.add_argument("--seed", type=_seed, default=0, help="seed of the flow-noise draw (default 0)")
+    parser.add_argument("--max-steps", type=_positive_int, default=None,
+                        help="step limit, >= 1 (default: the task's episode_limit)")
     parser.add_argument("--png", metavar="OUT", help="write target / deposit / under (blue) and over (red) here")
     parser.add_argument("--video", metavar="OUT", help="write a video of the print (.mp4 or .gif)")
-    parser.add_argument("--log", metavar="OUT.mcap",
-                        help="write the print as a print log (MCAP: every step's command, nozzle, flow and view; "
-                             "docs/log_format.md)")
+    parser.add_argument("--log", metavar="OUT.mcap", nargs="?", const="",
+                        help="write the print as a print log while it runs (MCAP: every step's command, nozzle, flow, "
+                             "view, and the heightfield; docs/log_format.md); no OUT: logs/<task>-slice<N>-s<seed>-<UTC>.mcap")
+    parser.add_argument("--force", action="store_true", help="write the log over an existing file of that name")
     parser.add_argument("--json", nargs="?", const="-", metavar="FILE",
                         help="write the metrics as JSON to FILE (no FILE: to stdout)")
 
@@ -62,15 +114,32 @@ def run(args: argparse.Namespace) -> int:
     if args.video and not args.video.endswith((".mp4", ".gif")):
         console.print(f"[red]diwbench run: --video {args.video}: expected a .mp4 or .gif file name[/red]")
         return 2
-    if args.log and not args.log.endswith(".mcap"):
-        console.print(f"[red]diwbench run: --log {args.log}: expected a .mcap file name[/red]")
-        return 2
-    per_step = None
-    if args.log:
-        from diwbench.recording.simulated import log_fields as per_step
-    with progress_bar(console, limit, 1) as on_chunk:
-        res = print_slices(env, policy, [args.slice], key, max_steps=limit, keep_deposit=True, record=bool(args.video),
-                           on_chunk=on_chunk, per_step=per_step)
+    log = None
+    if args.log is not None:
+        from diwbench.recording.simulated import SimulatedLog, log_fields
+        from diwbench.recording.writer import LogExistsError, default_log_path
+
+        if args.log and not args.log.endswith(".mcap"):
+            console.print(f"[red]diwbench run: --log {args.log}: expected a .mcap file name[/red]")
+            return 2
+        path = args.log or str(default_log_path(f"{args.task}-slice{args.slice}-s{args.seed}"))
+        try:
+            log = SimulatedLog(path, env, args.slice, task=args.task, seed=args.seed, policy=args.policy,
+                               env_overrides=overrides, overwrite=args.force)
+        except LogExistsError as err:
+            console.print(f"[red]diwbench run: --log {err}[/red]")
+            return 2
+    try:
+        with _sigterm_raises(), (log or contextlib.nullcontext()), progress_bar(console, limit, 1) as on_chunk:
+            res = print_slices(env, policy, [args.slice], key, max_steps=limit, keep_deposit=True,
+                               record=bool(args.video), on_chunk=on_chunk,
+                               per_step=log_fields if log else None, on_steps=log.on_steps if log else None)
+            steps_logged = log.finish(res) if log else None
+    except (KeyboardInterrupt, Terminated) as err:
+        why = "interrupted (Ctrl-C)" if isinstance(err, KeyboardInterrupt) else str(err)
+        kept = f"; the log {log.writer.path} holds the {log.steps} steps done, with a summary saying so" if log else ""
+        console.print(f"[yellow]diwbench run: {why}{kept}[/yellow]")
+        return 130 if isinstance(err, KeyboardInterrupt) else 143
     summary = {
         "task": args.task, "slice": args.slice, "slice_name": env.slices.names[args.slice] if env.slices.names else "",
         "split": env.split, "seed": args.seed, **policy_info,
@@ -95,12 +164,9 @@ def run(args: argparse.Namespace) -> int:
             console.print(f"[red]diwbench run: --video: {err}[/red]")
             return 2
         summary["video"] = args.video
-    if args.log:
-        from diwbench.recording.simulated import write_simulated_log
-
-        summary["log_steps"] = write_simulated_log(args.log, env, res, 0, task=args.task, seed=args.seed,
-                                                   policy=args.policy, env_overrides=overrides)
-        summary["log"] = args.log
+    if log:
+        summary["log_steps"] = steps_logged
+        summary["log"] = log.writer.path
     if args.json and args.json != "-":
         write_json(args.json, summary)
     if args.json == "-":

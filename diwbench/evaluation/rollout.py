@@ -80,6 +80,7 @@ def print_slices(
     keep_deposit: bool = False,
     record: bool = False,
     per_step: Callable | None = None,
+    on_steps: Callable[[int, dict, object], None] | None = None,
 ) -> dict[str, np.ndarray]:
     """Print each slice of `slice_indices` once with `policy_fn` (all in one batch).
 
@@ -95,6 +96,11 @@ def print_slices(
     videos; host memory grows with T); with `per_step(state) -> (N, ...) array`, a function of
     the batched env state after each step (traced in the loop, so only what it returns is kept),
     "per_step" (N, T, ...) (a pytree of such arrays if it returns one). `on_chunk(steps, max_steps, n_done)` reports progress.
+    `on_steps(first_step, fields, state)` sees each chunk of steps as it is done, on the host:
+    fields "nozzle_xyz" (N, c, 3), "done" (N, c) bool, "reward", "speed_mm_s", "flow_factor"
+    (N, c) and, with `per_step`, "per_step" (N, c, ...), for steps first_step .. first_step + c - 1;
+    state is the batched env state after the chunk (for what is costly to keep every step, such
+    as the heightfield). A log written from it holds every step done before a crash.
     """
     idx = np.asarray(slice_indices, np.int32).reshape(-1)
     if idx.size == 0:
@@ -128,6 +134,12 @@ def print_slices(
         path.append(np.asarray(pos).transpose(1, 0, 2))
         speeds.append(np.asarray(speed).T)
         factors.append(np.asarray(factor).T)
+        if on_steps is not None:
+            fields = {"nozzle_xyz": path[-1], "done": done.T.copy(), "reward": np.asarray(rew).T,
+                      "speed_mm_s": speeds[-1], "flow_factor": factors[-1]}
+            if per_step is not None:
+                fields["per_step"] = extras[-1]
+            on_steps(t, fields, state)
         for j in range(done.shape[0]):
             newly = done[j] & ~done_before
             steps[newly] = t + j + 1

@@ -37,7 +37,8 @@ def write_known_flow_log(name: str, path: str, steps: int = 40) -> int:
     a = np.asarray(planner.action_for(calibration.speed_for(env), 0.0))
     actions = np.repeat(a[None], steps, axis=0)
     elapsed, _ = run_clock(env, 0, actions)
-    return record_with_flow(path, env, 0, actions, flow(elapsed, np.arange(steps)), task=task, policy="baseline")
+    return record_with_flow(path, env, 0, actions, flow(elapsed, np.arange(steps)), task=task, policy="baseline",
+                           overwrite=True)  # this tool's own outputs: written anew on each run
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -4,9 +4,11 @@
     log.speed_mm_s        # (T,) commanded speed per step, mm/s
     log.views             # (T, 84, 84, 3) uint8, or None if the log has no views
     log.complete          # False if the writer was killed before it closed the file
+    log.gcode             # the G-code transcript of a printer print: [{"time_s", "name", "level", "message"}]
 
 The file is read record by record (`mcap.stream_reader.StreamReader`) rather than through its
-index, so a file without a footer (a killed writer) yields every step written before the cut.
+index, so a file without a footer (a killed writer) yields every step written before the cut
+(`diwbench log --recover` rebuilds such a file for tools that read the index).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 import base64
 import io
 import json
+import math
 import os
 import struct
 from dataclasses import dataclass, field
@@ -36,7 +39,10 @@ class PrintLog:
     time_s, speed_mm_s, offset_mm, flow_factor (NaN where unknown), reward (NaN where unknown)
     (T,); nozzle_mm (T, 3); done (T,) bool; views (T, H, W, 3) uint8 or None; summary: the
     `/diw/summary` message or None; complete: the file ended with its MCAP footer and closing magic; truncated:
-    why reading stopped early, or None.
+    why reading stopped early, or None. gcode, events: the `/diw/gcode` transcript and the
+    `/diw/log` events, each a list of {"time_s" (print time), "name", "level" (foxglove.LogLevel),
+    "message"}; heightfields: how many `/diw/heightfield` grids the log holds (`read_heightfields`
+    reads them); recovery: the `diwbench.recovery` record of a file rebuilt from a cut one, or None.
     """
 
     path: str
@@ -54,6 +60,10 @@ class PrintLog:
     complete: bool
     truncated: str | None = None
     extra_topics: dict[str, int] = field(default_factory=dict)
+    gcode: list[dict[str, Any]] = field(default_factory=list)
+    events: list[dict[str, Any]] = field(default_factory=list)
+    heightfields: int = 0
+    recovery: dict[str, Any] | None = None
 
     @property
     def steps(self) -> int:
@@ -71,7 +81,8 @@ class PrintLog:
             "mean_speed_mm_s": float(self.speed_mm_s.mean()) if self.steps else None,
             "has_views": self.views is not None, "has_flow_factor": bool(np.isfinite(self.flow_factor).any()),
             "summary": self.summary, "complete": self.complete, "truncated": self.truncated,
-            "extra_topics": self.extra_topics,
+            "gcode_lines": len(self.gcode), "events": self.events, "heightfields": self.heightfields,
+            "recovery": self.recovery, "extra_topics": self.extra_topics,
         }
 
 
@@ -103,8 +114,11 @@ def read_print_log(path: str | os.PathLike) -> PrintLog:
         raise PrintLogError(f"{path}: no such file")
     channels: dict[int, str] = {}
     metadata: dict[str, Any] | None = None
+    recovery: dict[str, Any] | None = None
     steps: list[dict] = []
     views: dict[int, np.ndarray] = {}
+    logs: dict[str, list[dict]] = {S.GCODE_TOPIC: [], S.EVENT_TOPIC: []}
+    heightfields = 0
     summary = None
     complete, truncated = False, None
     extra: dict[str, int] = {}
@@ -122,6 +136,8 @@ def read_print_log(path: str | os.PathLike) -> PrintLog:
                     channels[record.id] = record.topic
                 elif isinstance(record, Metadata) and record.name == S.METADATA_NAME:
                     metadata = {k: _metadata_value(k, v) for k, v in record.metadata.items()}
+                elif isinstance(record, Metadata) and record.name == S.RECOVERY_METADATA_NAME:
+                    recovery = {k: _metadata_value(k, v) for k, v in record.metadata.items()}
                 elif isinstance(record, Message):
                     topic = channels.get(record.channel_id)
                     if topic is None:
@@ -136,6 +152,12 @@ def read_print_log(path: str | os.PathLike) -> PrintLog:
                         except Exception as err:  # a damaged image: name it, do not guess
                             raise PrintLogError(f"{path}: {topic} of step {record.sequence}: not a PNG image "
                                                 f"({type(err).__name__}: {err})") from None
+                    elif topic in logs:
+                        logs[topic].append(_log_line(path, topic, record, metadata))
+                    elif topic == S.HEIGHTFIELD_TOPIC:
+                        heightfields += 1
+                    elif topic == S.NOZZLE_TOPIC:
+                        continue  # the same position as the step's nozzle_mm, for Foxglove
                     elif topic == S.SUMMARY_TOPIC:
                         summary = _json(path, topic, record.data)
                     else:
@@ -153,7 +175,66 @@ def read_print_log(path: str | os.PathLike) -> PrintLog:
     version = metadata.get("format_version")
     if version != S.FORMAT_VERSION:
         raise PrintLogError(f"{path}: format_version {version!r}; this diwbench reads version {S.FORMAT_VERSION!r}")
-    return _assemble(path, metadata, steps, views, summary, complete and truncated is None, truncated, extra)
+    log = _assemble(path, metadata, steps, views, summary, complete and truncated is None, truncated, extra)
+    log.gcode, log.events = logs[S.GCODE_TOPIC], logs[S.EVENT_TOPIC]
+    log.heightfields, log.recovery = heightfields, recovery
+    return log
+
+
+def _log_line(path: str, topic: str, record, metadata) -> dict[str, Any]:
+    """A foxglove.Log message as {"time_s" (print time, s), "name", "level", "message"}."""
+    msg = _json(path, topic, record.data)
+    if not isinstance(msg.get("message"), str):
+        raise PrintLogError(f"{path}: a {topic} message has no text (field 'message')")
+    start = (metadata or {}).get("start_time_ns")
+    t = (record.log_time - start) / 1e9 if isinstance(start, int) else record.log_time / 1e9
+    return {"time_s": t, "name": str(msg.get("name", "")), "level": msg.get("level"), "message": msg["message"]}
+
+
+def read_heightfields(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """The `/diw/heightfield` grids of a simulated print log, also one cut short: (times (K,) s
+    of print time, heights (K, H, W) mm). PrintLogError naming the file if a grid is not the
+    uint16 um layout the writer writes."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message, Metadata
+    from mcap.stream_reader import StreamReader
+
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise PrintLogError(f"{path}: no such file")
+    times, grids, topic_ids, start = [], [], set(), 0
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, validate_crcs=True).records:
+                if isinstance(record, Channel) and record.topic == S.HEIGHTFIELD_TOPIC:
+                    topic_ids.add(record.id)
+                elif isinstance(record, Metadata) and record.name == S.METADATA_NAME:
+                    value = _metadata_value("start_time_ns", record.metadata.get("start_time_ns", "0"))
+                    start = value if isinstance(value, int) else 0
+                elif isinstance(record, Message) and record.channel_id in topic_ids:
+                    grids.append(_grid(path, _json(path, S.HEIGHTFIELD_TOPIC, record.data)))
+                    times.append((record.log_time - start) / 1e9)
+        except PrintLogError:
+            raise
+        except (McapError, EOFError, struct.error, ValueError):
+            pass  # a cut file: the grids before the cut
+    if not grids:
+        return np.zeros(0), np.zeros((0, 0, 0))
+    return np.asarray(times), np.stack(grids)
+
+
+def _grid(path: str, grid: dict) -> np.ndarray:
+    try:
+        cols, fields = int(grid["column_count"]), grid["fields"]
+        raw = base64.b64decode(grid["data"])
+        ok = (cols > 0 and grid["cell_stride"] == 2 and grid["row_stride"] == 2 * cols and len(fields) == 1
+              and fields[0]["type"] == S.UINT16 and fields[0]["offset"] == 0 and len(raw) % (2 * cols) == 0)
+    except (KeyError, TypeError, ValueError, IndexError):
+        ok = False
+    if not ok:
+        raise PrintLogError(f"{path}: a {S.HEIGHTFIELD_TOPIC} grid is not one uint16 field {S.HEIGHTFIELD_FIELD!r} "
+                            f"per cell")
+    return np.frombuffer(raw, "<u2").reshape(-1, cols).astype(np.float64) / 1000.0
 
 
 def _json(path: str, topic: str, data: bytes) -> dict:
@@ -173,6 +254,15 @@ def _assemble(path, metadata, steps, views, summary, complete, truncated, extra)
             raise PrintLogError(f"{path}: {S.STEP_TOPIC} message {i} lacks {missing}")
         if msg["step"] != i:
             raise PrintLogError(f"{path}: {S.STEP_TOPIC} message {i} has step {msg['step']}; steps must run 0, 1, 2, ...")
+        for name in (*S.STEP_NUMBERS, "action", "nozzle_mm"):
+            values = msg[name] if isinstance(msg[name], list) else [msg[name]]
+            if not values or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                                     for v in values):
+                raise PrintLogError(f"{path}: {S.STEP_TOPIC} message {i}: required field {name!r} must be finite "
+                                    f"numbers, got {msg[name]!r}")
+        if not isinstance(msg["done"], bool):
+            raise PrintLogError(f"{path}: {S.STEP_TOPIC} message {i}: required field 'done' must be true or false, "
+                                f"got {msg['done']!r}")
     T = len(steps)
 
     def col(name, shape=(), none=np.nan):
@@ -183,7 +273,7 @@ def _assemble(path, metadata, steps, views, summary, complete, truncated, extra)
             raise PrintLogError(f"{path}: {S.STEP_TOPIC} field {name!r} is not a number array of shape {shape}") from None
 
     view_arr = None
-    if views:
+    if views and T:
         # only whole steps: a view whose step message was cut off is dropped, a step without a view is an error
         idx = [i for i in range(T) if i in views]
         if len(idx) != T:
