@@ -206,6 +206,58 @@ def test_run_log_holds_the_print(sim_log):
     assert np.all(np.diff(log.time_s) > 0) and log.done[-1] and not log.done[:-1].any()
     assert np.all((log.speed_mm_s >= 0.2) & (log.speed_mm_s <= 2.0))
     assert log.metadata["seed"] == 3 and log.metadata["episode_key"] == "fold_in(PRNGKey(seed), slice)"
+    from diwbench.recording.reader import read_heightfields
+
+    times, grids = read_heightfields(path)  # the deposit at the end, in the env's bed cells
+    assert log.heightfields == len(times) >= 1 and times[-1] == pytest.approx(log.time_s[-1])
+    assert grids.shape[1:] == (160, 160) and 0.1 < grids[-1].max() < 1.0
+
+
+def _run_interrupted(tmp_path, after_chunks: int, how: str):
+    """`diwbench run --log` of Outline-Tiny-v0 in a fresh process whose log stops after
+    `after_chunks` chunks of steps: by os._exit ("kill", nothing closes the file) or by SIGTERM."""
+    path = tmp_path / "run.mcap"
+    stop = "os._exit(9)" if how == "kill" else "os.kill(os.getpid(), signal.SIGTERM)"
+    code = ("import os, signal, sys\n"
+            "from diwbench.cli import main\n"
+            "from diwbench.recording import simulated\n"
+            "orig = simulated.SimulatedLog.on_steps\n"
+            "calls = []\n"
+            "def on_steps(self, first, fields, state):\n"
+            "    orig(self, first, fields, state)\n"
+            "    calls.append(first)\n"
+            f"    if len(calls) == {after_chunks}:\n"
+            f"        {stop}\n"
+            "simulated.SimulatedLog.on_steps = on_steps\n"
+            f"sys.exit(main(['run', '--task', 'Outline-Tiny-v0', '--slice', '0', '--log', {str(path)!r}]))\n")
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=600)
+    return r, path
+
+
+@pytest.mark.slow
+def test_run_log_written_as_it_goes_survives_a_kill(tmp_path):
+    from diwbench.recording.recover import recover_mcap
+
+    r, path = _run_interrupted(tmp_path, 2, "kill")
+    assert r.returncode == 9, r.stderr
+    log = read_print_log(path)
+    assert not log.complete and log.summary is None
+    chunk = log.steps // 2
+    assert log.steps == 2 * chunk and chunk >= 2 and log.views.shape[0] == log.steps
+    recover_mcap(path, tmp_path / "rec.mcap")
+    rec = read_print_log(tmp_path / "rec.mcap")
+    assert rec.steps == log.steps and np.array_equal(rec.nozzle_mm, log.nozzle_mm)
+
+
+@pytest.mark.slow
+def test_run_stopped_by_sigterm_closes_its_log_with_a_summary(tmp_path):
+    r, path = _run_interrupted(tmp_path, 1, "sigterm")
+    assert r.returncode == 143, r.stderr
+    err = " ".join(r.stderr.split())
+    assert "terminated by SIGTERM" in err and "Traceback" not in err and str(path) in err
+    log = read_print_log(path)
+    assert log.complete and log.steps > 0 and log.summary["finished"] is False
+    assert "terminated by SIGTERM" in log.summary["error"] and log.summary["steps"] == log.steps
 
 
 @pytest.mark.slow
@@ -249,3 +301,127 @@ def test_replay_refuses_a_log_without_its_task(tmp_path, capsys):
     assert main(["replay", str(tmp_path / "p.mcap")]) == 2
     err = " ".join(capsys.readouterr().err.split())
     assert "replay needs the metadata ['task', 'slice']" in err and "Traceback" not in err
+
+
+# nothing lost, nothing false ------------------------------------------------------------------
+
+def test_a_step_refused_for_its_view_leaves_nothing_behind(tmp_path):
+    """The view is checked before anything of the step is written: after the refusal the same
+    step can be written again, and the file reads (an orphan step would make it unreadable)."""
+    step = dict(time_s=0.1, action=[0, 0], speed_mm_s=1.0, offset_mm=0.0, nozzle_mm=[0, 0, 0.25], done=False)
+    with PrintLogWriter(tmp_path / "p.mcap", source="simulation") as log:
+        log.write_step(step=0, view=np.zeros((4, 4, 3), np.uint8), **step)
+        with pytest.raises(ValueError, match="view must be"):
+            log.write_step(step=1, view=np.zeros((4, 4), np.uint8), **step)
+        log.write_step(step=1, view=np.ones((4, 4, 3), np.uint8), **step)
+    log = read_print_log(tmp_path / "p.mcap")
+    assert log.steps == 2 and log.views.shape == (2, 4, 4, 3) and log.views[1].max() == 1
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"done": None}, "done must be true or false"),
+    ({"speed_mm_s": None}, "speed_mm_s must be a number"),
+    ({"offset_mm": float("nan")}, "offset_mm must be finite"),
+    ({"speed_mm_s": True}, "speed_mm_s must be a number"),
+    ({"step": 0.0}, "step must be 0"),
+    ({"action": "ab"}, "action must be 2 finite numbers"),
+])
+def test_null_nan_and_wrong_types_in_required_fields_are_refused(tmp_path, kwargs, message):
+    step = dict(step=0, time_s=0.1, action=[0, 0], speed_mm_s=1.0, offset_mm=0.0, nozzle_mm=[0, 0, 0.25], done=False)
+    step.update(kwargs)
+    with PrintLogWriter(tmp_path / "bad.mcap", source="printer") as log:
+        with pytest.raises(ValueError) as err:
+            log.write_step(**step)
+    assert message in str(err.value)
+    assert read_print_log(tmp_path / "bad.mcap").steps == 0
+
+
+def test_unknown_optional_values_may_be_nan_and_are_written_as_null(tmp_path):
+    with PrintLogWriter(tmp_path / "p.mcap", source="printer") as log:
+        log.write_step(step=0, time_s=0.1, action=[0, 0], speed_mm_s=1, offset_mm=0, nozzle_mm=[0, 0, 0.25],
+                       done=False, flow_factor=float("nan"), reward=None)
+    assert b"NaN" not in (tmp_path / "p.mcap").read_bytes()  # strict JSON: other readers reject NaN
+    assert np.isnan(read_print_log(tmp_path / "p.mcap").flow_factor).all()
+
+
+def _raw_log(path, step_json: bytes):
+    """A print log written without the writer's checks, holding one step message as given."""
+    from mcap.writer import Writer
+
+    from diwbench.recording import schema as S
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="test")
+        w.add_metadata(S.METADATA_NAME, {"format_version": S.FORMAT_VERSION, "source": "printer"})
+        sid = w.register_schema(S.STEP_SCHEMA_NAME, S.SCHEMA_ENCODING, S.schema_bytes(S.STEP_SCHEMA))
+        cid = w.register_channel(S.STEP_TOPIC, S.MESSAGE_ENCODING, sid)
+        w.add_message(cid, log_time=1, data=step_json, publish_time=1, sequence=0)
+        w.finish()
+
+
+@pytest.mark.parametrize("field, value", [
+    ("speed_mm_s", "null"), ("time_s", "NaN"), ("offset_mm", "Infinity"), ("nozzle_mm", "[0, null, 0.25]"),
+    ("action", "[NaN, 0]"), ("done", "null"), ("speed_mm_s", '"fast"'),
+])
+def test_a_log_with_null_or_nan_in_a_required_field_is_refused_naming_it(tmp_path, field, value):
+    fields = {"step": "0", "time_s": "0.1", "action": "[0, 0]", "speed_mm_s": "1", "offset_mm": "0",
+              "nozzle_mm": "[0, 0, 0.25]", "done": "false"}
+    fields[field] = value
+    text = "{" + ",".join(f'"{k}":{v}' for k, v in fields.items()) + "}"
+    _raw_log(tmp_path / "raw.mcap", text.encode())
+    with pytest.raises(PrintLogError, match=f"raw.mcap: /diw/step message 0: required field '{field}'"):
+        read_print_log(tmp_path / "raw.mcap")
+
+
+def test_a_log_is_never_written_over(tmp_path):
+    from diwbench.recording.writer import LogExistsError
+
+    path = tmp_path / "p.mcap"
+    _write(path, n=2)
+    before = path.read_bytes()
+    with pytest.raises(LogExistsError, match="p.mcap: a file exists there already"):
+        PrintLogWriter(path, source="printer")
+    assert path.read_bytes() == before
+    with PrintLogWriter(path, source="printer", overwrite=True) as log:
+        log.write_summary(steps=0, finished=False)
+    assert read_print_log(path).steps == 0
+    with pytest.raises(LogExistsError, match="is a folder"):
+        PrintLogWriter(tmp_path, source="printer", overwrite=True)
+
+
+def test_default_log_names_differ_within_one_second(tmp_path, monkeypatch):
+    import datetime
+
+    from diwbench.recording import writer
+
+    names = set()
+    for _ in range(30):
+        path = writer.default_log_path("Outline-v0-slice3", tmp_path)
+        PrintLogWriter(path, source="printer").close()
+        names.add(path)
+    assert len(names) == 30
+    # a clock that stands still (or a coarse one): a counter keeps the names apart
+    fixed = datetime.datetime(2026, 1, 2, 3, 4, 5, 6, tzinfo=datetime.timezone.utc)
+
+    class Frozen(datetime.datetime):
+        @classmethod
+        def now(cls, tz=None):
+            return fixed
+
+    monkeypatch.setattr(writer.datetime, "datetime", Frozen)
+    frozen = [writer.default_log_path("a b/c", tmp_path) for _ in range(1)]
+    open(frozen[0], "wb").close()
+    second = writer.default_log_path("a b/c", tmp_path)
+    assert frozen[0].name == "a_b_c-20260102T030405.000006Z.mcap" and second.name.endswith("Z-2.mcap")
+
+
+def test_run_refuses_to_write_a_log_over_a_file(tmp_path, capsys):
+    from diwbench.cli import main
+
+    path = tmp_path / "mine.mcap"
+    path.write_bytes(b"a recording of mine")
+    rc = main(["run", "--task", "Outline-Tiny-v0", "--slice", "0", "--log", str(path)])
+    err = " ".join(capsys.readouterr().err.split())
+    assert rc == 2 and "a file exists there already" in err and "--force" in err and "Traceback" not in err
+    assert path.read_bytes() == b"a recording of mine"
