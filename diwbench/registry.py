@@ -32,41 +32,134 @@ SPEC_KEYS = (
 
 _SIM_FIELDS = tuple(f.name for f in dataclasses.fields(SimConfig))
 
+_NUMBER, _INT, _BOOL, _STR, _TABLE = "a number", "an integer", "true or false", "a string", "a table"
+SPEC_TYPES = {
+    "task": _STR, "description": _STR, "base": _STR, "sim": _TABLE, "material": _STR, "noise": _NUMBER,
+    "dataset": _STR, "split": _STR, "dataset_kwargs": _TABLE, "flow_mm3_s": _NUMBER,
+    "planned_speed_mm_s": _NUMBER, "travel_substeps": _INT, "final_settle_s": _NUMBER,
+    "coverage_threshold_mm": _NUMBER, "height_scale_mm": _NUMBER, "deposit_view": _STR, "observe_action": _BOOL,
+    "action_history": _INT, "observe_bead": _BOOL, "bead_mask_overlap": _BOOL, "std_weight": _NUMBER,
+    "episode_limit": _INT,
+}
+"""What each spec key takes (a spec's value and an override of `make` alike)."""
+_NULLABLE = ("flow_mm3_s",)
+"""Keys an override may set to None (null on the command line): their default is None."""
+_SIM_TYPES = {f.name: {"int": _INT, "float": _NUMBER, "bool": _BOOL, "str": _STR}.get(str(f.type))
+              for f in dataclasses.fields(SimConfig)}
+
+
+def _type_error(value: Any, expected: str | None) -> str | None:
+    """Why `value` is not of the kind `expected` (None if it is, or the kind is not checked)."""
+    ok = {
+        _NUMBER: isinstance(value, (int, float)) and not isinstance(value, bool),
+        _INT: isinstance(value, int) and not isinstance(value, bool),
+        _BOOL: isinstance(value, bool),
+        _STR: isinstance(value, str),
+        _TABLE: isinstance(value, dict),
+    }.get(expected, True)
+    return None if ok else f"expected {expected}, got {value!r} ({type(value).__name__})"
+
+
+def check_spec_value(key: str, value: Any, *, nullable: bool = False) -> str | None:
+    """Why `value` does not fit spec key `key` (or a SimConfig field), or None if it does."""
+    if value is None and nullable and key in _NULLABLE:
+        return None
+    if key in SPEC_TYPES:
+        problem = _type_error(value, SPEC_TYPES[key])
+        if problem is None and key == "sim":
+            for field, v in value.items():
+                if field not in _SIM_TYPES or field == "material":
+                    return f"unknown sim field {field!r}; allowed: {[f for f in _SIM_FIELDS if f != 'material']}"
+                inner = _type_error(v, _SIM_TYPES[field])
+                if inner:
+                    return f"sim.{field}: {inner}"
+        return problem
+    if key in _SIM_TYPES:
+        return _type_error(value, _SIM_TYPES[key])
+    return None
+
+
+def _spec_folder():
+    """The folder of the shipped task specs (the package `diwbench.tasks`)."""
+    return importlib.resources.files("diwbench.tasks")
+
+
+def _spec_problem(spec: Any) -> str | None:
+    if not isinstance(spec, dict):
+        return f"expected a table of spec keys, got {spec!r}"
+    bad = sorted(set(spec) - set(SPEC_KEYS))
+    if bad:
+        return f"unknown keys {bad}; allowed: {list(SPEC_KEYS)}"
+    for key, value in spec.items():
+        problem = check_spec_value(key, value)
+        if problem:
+            return f"{key}: {problem}"
+    return None
+
 
 @functools.lru_cache(maxsize=1)
-def _raw_specs() -> dict[str, dict[str, Any]]:
+def _load() -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
+    """(specs by id, errors by file of the files that could not be read at all). A spec with a
+    problem is kept with its message under "_error", so that only that task fails, when used."""
     specs: dict[str, dict[str, Any]] = {}
-    folder = importlib.resources.files("diwbench.tasks")
-    for entry in sorted(folder.iterdir(), key=lambda p: p.name):
+    file_errors: dict[str, str] = {}
+    for entry in sorted(_spec_folder().iterdir(), key=lambda p: p.name):
         if not entry.name.endswith(".toml"):
             continue
+        where = f"tasks/{entry.name}"
         try:
             tables = tomllib.loads(entry.read_text())
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"tasks/{entry.name}: not valid TOML: {exc}") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError, OSError) as exc:
+            file_errors[where] = f"{where}: not valid TOML: {exc}"
+            continue
         for task_id, spec in tables.items():
             if task_id in specs:
-                raise ValueError(f"tasks/{entry.name}: task id {task_id!r} is defined twice")
-            bad = sorted(set(spec) - set(SPEC_KEYS))
-            if bad:
-                raise ValueError(f"tasks/{entry.name} [{task_id}]: unknown keys {bad}; allowed: {list(SPEC_KEYS)}")
-            specs[task_id] = dict(spec, _file=entry.name)
-    return specs
+                specs[task_id] = {"_file": entry.name,
+                                  "_error": f"{where} [{task_id}]: task id {task_id!r} is defined twice "
+                                            f"(also in tasks/{specs[task_id]['_file']})"}
+                continue
+            problem = _spec_problem(spec)
+            if problem:
+                specs[task_id] = {"_file": entry.name, "_error": f"{where} [{task_id}]: {problem}"}
+            else:
+                specs[task_id] = dict(spec, _file=entry.name)
+    return specs, file_errors
+
+
+def _raw_specs() -> dict[str, dict[str, Any]]:
+    return _load()[0]
+
+
+def spec_errors() -> dict[str, str]:
+    """What is wrong with the task specs: {task id or spec file: message naming file, table and
+    key}. Empty when every spec reads; a broken one fails only when its task is used."""
+    specs, file_errors = _load()
+    out = dict(file_errors)
+    for task_id in specs:
+        try:
+            spec(task_id)
+        except ValueError as exc:
+            out[task_id] = str(exc)
+    return out
 
 
 def task_ids() -> list[str]:
-    """Every registered task id, in file order."""
+    """Every registered task id, in file order (those of broken specs too: using one raises
+    its error)."""
     return list(_raw_specs())
 
 
 def _unknown(task_id: str) -> ValueError:
     close = difflib.get_close_matches(str(task_id), task_ids(), n=3)
     hint = f"; did you mean {', '.join(close)}?" if close else ""
-    return ValueError(f"unknown task id {task_id!r}{hint} (`diwbench tasks` lists them)")
+    unread = _load()[1]
+    note = f"; note: {'; '.join(unread.values())}" if unread else ""
+    return ValueError(f"unknown task id {task_id!r}{hint} (`diwbench tasks` lists them){note}")
 
 
 def spec(task_id: str) -> dict[str, Any]:
-    """The resolved spec of `task_id` (its `base` chain applied), as a plain dict."""
+    """The resolved spec of `task_id` (its `base` chain applied), as a plain dict. ValueError
+    naming the file, table and key if the spec (or one it is based on) is broken."""
     raw = _raw_specs()
     if task_id not in raw:
         raise _unknown(task_id)
@@ -76,6 +169,9 @@ def spec(task_id: str) -> dict[str, Any]:
             raise ValueError(f"tasks/{raw[chain[-1]]['_file']} [{chain[-1]}]: base {cur!r} is not a task id")
         if cur in chain:
             raise ValueError(f"task {task_id!r}: its base chain loops ({' -> '.join(chain + [cur])})")
+        if "_error" in raw[cur]:
+            via = "" if cur == task_id else f"task {task_id!r} is based on {cur!r}, which is broken: "
+            raise ValueError(via + raw[cur]["_error"])
         chain.append(cur)
         cur = raw[cur].get("base")
     out: dict[str, Any] = {}
@@ -116,8 +212,14 @@ def make(task_id: str, **overrides):
                 raise ValueError(f"override sim must be a dict of SimConfig fields, got {type(v).__name__}")
             sim_over.update(v)
         elif k in _SIM_FIELDS and k != "material":
+            problem = check_spec_value(k, v)
+            if problem:
+                raise ValueError(f"make({task_id!r}): override {k}: {problem}")
             sim_over[k] = v
         elif k in SPEC_KEYS and k not in ("base", "task"):
+            problem = check_spec_value(k, v, nullable=True)
+            if problem:
+                raise ValueError(f"make({task_id!r}): override {k}: {problem}")
             s[k] = v
         else:
             raise ValueError(

@@ -77,3 +77,92 @@ def test_an_env_outside_brax_wrappers_carries_no_reset_copy():
     env = diwbench.make("Outline-Tiny-v0")
     state = jax.jit(env.step)(jax.jit(env.reset)(jax.random.PRNGKey(0)), jnp.zeros(2))
     assert "first_pipeline_state" not in state.info
+
+
+# broken task specs: each fails alone, by name ---------------------------------------------------
+
+@pytest.fixture
+def spec_folder(tmp_path, monkeypatch):
+    """The registry reading its specs from a folder of the test's (the shipped ones copied in)."""
+    from diwbench import registry
+
+    for p in (Path(__file__).resolve().parents[1] / "tasks").glob("*.toml"):
+        (tmp_path / p.name).write_text(p.read_text())
+    monkeypatch.setattr(registry, "_spec_folder", lambda: tmp_path)
+    registry._load.cache_clear()
+    yield tmp_path
+    registry._load.cache_clear()
+
+
+@pytest.mark.parametrize("toml, message", [
+    ('[Bad-v0]\nbase = "Outline-v0"\nnoize = 1.0\n', "tasks/zz.toml [Bad-v0]: unknown keys ['noize']"),
+    ('[Bad-v0]\nbase = "Outline-v0"\nnoise = "high"\n', "tasks/zz.toml [Bad-v0]: noise: expected a number, got 'high'"),
+    ('[Bad-v0]\nbase = "Outline-v0"\nepisode_limit = 2.5\n', "[Bad-v0]: episode_limit: expected an integer, got 2.5"),
+    ('[Bad-v0]\nbase = "Outline-v0"\nobserve_action = "yes"\n', "[Bad-v0]: observe_action: expected true or false"),
+    ('[Bad-v0]\nbase = "Outline-v0"\nsim = { pool_size = "many" }\n', "[Bad-v0]: sim: sim.pool_size: expected an integer"),
+    ('[Bad-v0]\nbase = "Outline-v0"\nsim = { pool = 3 }\n', "[Bad-v0]: sim: unknown sim field 'pool'"),
+    ('[Bad-v0]\nbase = "Outline-v0"\nsim = 3\n', "[Bad-v0]: sim: expected a table"),
+    ('[Outline-v0]\ntask = "outline"\n', "task id 'Outline-v0' is defined twice"),
+])
+def test_a_broken_spec_fails_alone_and_by_name(spec_folder, capsys, toml, message):
+    import diwbench.envs  # noqa: F401  (imported before: registering with Brax must not raise)
+    from diwbench import registry
+    from diwbench.cli import main
+
+    (spec_folder / "zz.toml").write_text(toml)
+    registry._load.cache_clear()
+    registry.register_with_brax()  # what `import diwbench.envs` does: no error for one broken spec
+    assert "Infill-Noisy-v0" in registry.task_ids()
+    assert registry.spec("Infill-Noisy-v0")["noise"] == 1.0  # the other tasks work
+    broken = "Bad-v0" if "Bad-v0" in toml else "Outline-v0"
+    with pytest.raises(ValueError) as err:
+        diwbench.make(broken)
+    assert message in str(err.value)
+    assert main(["tasks"]) == 1
+    out, err_text = capsys.readouterr()
+    assert broken in out and "broken" in out and message in " ".join(err_text.split()) and "Traceback" not in err_text
+    assert main(["tasks", "--json"]) == 1
+    import json
+
+    rows = {r.get("id"): r for r in json.loads(capsys.readouterr().out)}
+    assert message in rows[broken]["error"] and "error" not in rows["Infill-Noisy-v0"]
+
+
+def test_a_task_based_on_a_broken_one_names_both(spec_folder):
+    from diwbench import registry
+
+    (spec_folder / "zz.toml").write_text('[Bad-v0]\nbase = "Outline-v0"\nnoise = "x"\n\n'
+                                         '[Child-v0]\nbase = "Bad-v0"\n')
+    registry._load.cache_clear()
+    with pytest.raises(ValueError, match="task 'Child-v0' is based on 'Bad-v0', which is broken: tasks/zz.toml"):
+        registry.spec("Child-v0")
+
+
+def test_a_spec_file_that_is_not_toml_is_reported_and_the_rest_work(spec_folder, capsys):
+    from diwbench import registry
+    from diwbench.cli import main
+
+    (spec_folder / "zz.toml").write_text("[Broken-v0\ntask = ")
+    registry._load.cache_clear()
+    assert "Outline-v0" in registry.task_ids() and registry.spec("Outline-v0")["task"] == "outline"
+    with pytest.raises(ValueError, match="unknown task id 'Broken-v0'.*tasks/zz.toml: not valid TOML"):
+        registry.spec("Broken-v0")
+    assert main(["tasks"]) == 1
+    assert "tasks/zz.toml: not valid TOML" in " ".join(capsys.readouterr().err.split())
+
+
+@pytest.mark.parametrize("override, message", [
+    ({"noise": "abc"}, "override noise: expected a number, got 'abc'"),
+    ({"episode_limit": "10"}, "override episode_limit: expected an integer"),
+    ({"pool_size": 1.5}, "override pool_size: expected an integer"),
+    ({"observe_bead": 1}, "override observe_bead: expected true or false"),
+])
+def test_overrides_of_the_wrong_type_are_refused_by_name(override, message):
+    with pytest.raises(ValueError, match=message):
+        diwbench.make("Outline-Tiny-v0", **override)
+
+
+def test_the_shipped_specs_have_no_errors():
+    from diwbench.registry import spec_errors
+
+    assert spec_errors() == {}
