@@ -84,3 +84,51 @@ def test_help_lists_shapes(capsys):
         main(["slice", "--help"])
     out = capsys.readouterr().out
     assert "plate-holes" in out and "gear" in out and "square" in out
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["square", "--resolution", "100000"], "resolution: expected an integer from 8 to 4096 pixels, got 100000"),
+    (["square", "--resolution", "4"], "resolution: expected an integer from 8 to 4096"),
+    (["square", "--bead-width", "0.000001"], "bead_width_mm: expected at least 1/2000 of the bed"),
+    (["square", "--bead-width", "nan"], "bead_width_mm: expected a finite number > 0"),
+    (["square", "--bed-size", "-3"], "bed_size_mm: expected a finite number > 0"),
+])
+def test_sizes_beyond_the_bounds_are_one_line_errors(capsys, argv, needle):
+    rc, out, err = _run(capsys, *argv)
+    assert rc == 2 and needle in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def _two_boxes(path, inner_inverted=False, overlap=True):
+    """Two closed boxes: 10 x 10 and 6 x 6 mm overlapping over 1 x 6 mm; with overlap False, a
+    4 x 4 and a 6 x 6 mm box 1 mm apart; with inner_inverted a 4 x 4 box inside the 10 x 10 one
+    with its normals inward (a cavity)."""
+    if inner_inverted:
+        big, small = trimesh.creation.box((10, 10, 4)), trimesh.creation.box((4, 4, 6))
+        small.invert()
+    elif overlap:
+        big, small = trimesh.creation.box((10, 10, 4)), trimesh.creation.box((6, 6, 4))
+        small.apply_translation((7, 0, 0))
+    else:
+        big, small = trimesh.creation.box((4, 4, 4)), trimesh.creation.box((6, 6, 4))
+        small.apply_translation((6, 0, 0))
+    trimesh.util.concatenate([big, small]).export(path)
+
+
+def test_overlapping_shells_are_sliced_as_their_union_and_said_so(capsys, tmp_path):
+    from diwbench.geometry.pipeline import slice_mesh
+
+    _two_boxes(tmp_path / "over.stl")
+    sl = slice_mesh(str(tmp_path / "over.stl"), slice_scale=None, normalised=True)
+    # 10 x 10 and 6 x 6 boxes overlapping over 1 x 6: union 100 + 36 - 6 = 130 mm^2 (XOR would be 118)
+    assert sl.target_area_mm2 == pytest.approx(130.0, rel=1e-6) and sl.holes == 0 and sl.islands == 1
+    assert any("2 shells overlap" in n and "union" in n for n in sl.meta["notes"])
+    rc, out, err = _run(capsys, str(tmp_path / "over.stl"), "--json")
+    assert rc == 0 and any("overlap" in n for n in json.loads(out)["notes"])
+    # shells apart: nothing to say; a cavity shell (normals inward) still makes a hole
+    _two_boxes(tmp_path / "apart.stl", overlap=False)
+    apart = slice_mesh(str(tmp_path / "apart.stl"), slice_scale=None, normalised=True)
+    assert apart.islands == 2 and not any("overlap" in n for n in apart.meta["notes"])
+    _two_boxes(tmp_path / "cavity.stl", inner_inverted=True)
+    cavity = slice_mesh(str(tmp_path / "cavity.stl"), slice_scale=None, normalised=True)
+    assert cavity.holes == 1 and cavity.target_area_mm2 == pytest.approx(84.0, rel=1e-6)
+    assert not any("overlap" in n for n in cavity.meta["notes"])

@@ -12,6 +12,11 @@ JOINS = ("miter", "round")
 
 DEFAULT_BED_SIZE_MM = 18.0
 DEFAULT_RESOLUTION = 512
+MAX_RESOLUTION = 4096
+"""The largest image side (pixels): the slicer's rasters hold a few float64 copies of the image,
+about 1 GB at 4096 x 4096."""
+MAX_BEADS_ACROSS = 2000
+"""The most bead widths the bed may span (the path planner's work grows with their square)."""
 DEFAULT_BEAD_WIDTH_MM = 0.6
 PRINT_STEP_MM = 0.315
 PRINT_HEIGHT_MM = 0.254
@@ -71,8 +76,14 @@ class SliceConfig:
                 _positive(name, value, allow_zero=name in ("infill_inset_mm", "min_infill_run_mm"))
         for name in ("travel_crossing_penalty_mm", "simplify_tol_mm", "print_height_mm", "lift_mm"):
             _positive(name, getattr(self, name), allow_zero=True)
-        if not isinstance(self.resolution, int) or isinstance(self.resolution, bool) or self.resolution < 8:
-            raise ParameterError(f"resolution: expected an integer >= 8 pixels, got {self.resolution!r}")
+        if (not isinstance(self.resolution, int) or isinstance(self.resolution, bool)
+                or not 8 <= self.resolution <= MAX_RESOLUTION):
+            raise ParameterError(f"resolution: expected an integer from 8 to {MAX_RESOLUTION} pixels, "
+                                 f"got {self.resolution!r}")
+        if self.bed_size_mm / self.bead_width_mm > MAX_BEADS_ACROSS:
+            raise ParameterError(f"bead_width_mm: expected at least 1/{MAX_BEADS_ACROSS} of the bed "
+                                 f"({self.bed_size_mm / MAX_BEADS_ACROSS:.3g} mm on a {self.bed_size_mm:g} mm bed), "
+                                 f"got {self.bead_width_mm!r}")
         if self.join not in JOINS:
             raise ParameterError(f"join: expected one of {', '.join(JOINS)}, got {self.join!r}")
         if not math.isfinite(self.infill_angle_deg):

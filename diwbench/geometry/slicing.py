@@ -6,6 +6,13 @@ within a small tolerance, noded, polygonised (shapely) and kept by the even-odd 
 nested rings become holes and islands in holes come out right. Small gaps of open meshes are
 bridged; a cross-section that still does not close raises OpenSliceError.
 
+Shells that overlap (a model made of several closed bodies pushed into each other, common in
+CAD exports and Thingi10K) would come out as their XOR under the even-odd rule, the overlap a
+hole. A mesh of several closed shells is therefore also cut shell by shell: a shell with
+outward normals (positive volume) adds its section, one with inward normals (a cavity)
+removes it, and where solid shells overlap the slice is their union, with a note that says so
+and how much area the overlap holds.
+
 `place_on_bed` scales a slice so its larger bounding-box side spans `slice_scale` x L and
 centres it on the bed centre (L/2, L/2).
 """
@@ -120,6 +127,49 @@ def section_mesh(mesh: trimesh.Trimesh, cut_height: float, name: str = "mesh") -
             break
         z += (attempt + 1) * 7.3e-7 * extent * (-1.0) ** attempt
     where = f"{name} at cut_height {cut_height:g}"
+    region = _section_at(mesh, z, where, extent, notes)
+    return _union_of_overlapping_shells(mesh, z, where, extent, region, notes), notes
+
+
+OVERLAP_AREA_TOL = 1e-6
+"""Overlaps of solid shells smaller than this fraction of extent^2 are ignored (round-off)."""
+
+
+def _union_of_overlapping_shells(mesh: trimesh.Trimesh, z: float, where: str, extent: float, region: MultiPolygon,
+                                 notes: list[str]) -> MultiPolygon:
+    """`region` (the even-odd section) unless the mesh is several closed shells of which solid
+    ones overlap at z: then the solids' union less the cavities', and a note."""
+    merged = mesh.copy()
+    merged.merge_vertices()
+    bodies = [b for b in merged.split(only_watertight=False) if b.bounds[0][2] < z < b.bounds[1][2]]
+    if len(bodies) < 2 or not all(b.is_watertight for b in bodies):
+        return region
+    solids, cavities = [], []
+    inside_out = all(b.volume < 0 for b in bodies)  # every normal inward: the whole mesh is inside out
+    for b in bodies:
+        try:
+            part = _section_at(b, z, where, extent, [])
+        except (EmptySliceError, DegenerateGeometryError, OpenSliceError):
+            continue
+        (solids if inside_out or b.volume > 0 else cavities).append(part)
+    if len(solids) < 2:
+        return region
+    overlap = sum(p.area for p in solids) - shapely.union_all(solids).area
+    if overlap <= OVERLAP_AREA_TOL * extent * extent:
+        return region
+    union = shapely.union_all(solids)
+    if cavities:
+        union = union.difference(shapely.union_all(cavities))
+    union = orient_region(union, min_area=1e-10 * extent * extent)
+    if union.is_empty:
+        return region
+    notes.append(f"{len(solids)} shells overlap in this cross-section ({overlap:.3g} mm^2 of overlap): sliced as "
+                 f"their union (the even-odd rule would have left the overlap empty)")
+    return union
+
+
+def _section_at(mesh: trimesh.Trimesh, z: float, where: str, extent: float, notes: list[str]) -> MultiPolygon:
+    """The even-odd cross-section of `mesh` with the plane at height z (mesh units)."""
     lines = trimesh.intersections.mesh_plane(mesh, plane_normal=[0.0, 0.0, 1.0], plane_origin=[0.0, 0.0, z])
     if len(lines) == 0:
         raise EmptySliceError(f"{where}: the plane does not cut the mesh (empty cross-section)")
@@ -178,7 +228,7 @@ def section_mesh(mesh: trimesh.Trimesh, cut_height: float, name: str = "mesh") -
     region = orient_region(shapely.union_all(kept), min_area=1e-10 * extent * extent)
     if region.is_empty or region.area <= 1e-8 * extent * extent:
         raise DegenerateGeometryError(f"{where}: the cross-section has (near) zero area")
-    return region, notes
+    return region
 
 
 def place_on_bed(
