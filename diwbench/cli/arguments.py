@@ -4,7 +4,45 @@ and errs the same way everywhere."""
 from __future__ import annotations
 
 import argparse
+import math
 from typing import Any
+
+
+def positive_int(text: str) -> int:
+    """argparse type: a whole number >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value}")
+    return value
+
+
+def _finite(text: str, what: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    value = _finite(text, "a finite number > 0")
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
+
+
+def nonnegative_float(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    value = _finite(text, "a finite number >= 0")
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return value
 
 
 def ints(text: str) -> tuple[int, ...]:
@@ -47,7 +85,8 @@ def add_paired_arguments(parser: argparse.ArgumentParser, seeds: bool = True) ->
 
     parser.add_argument("--split", default="heldout",
                         help="heldout (default; also held_out, held-out, test), train or all")
-    parser.add_argument("--slices", type=int, default=None, metavar="N", help="only the first N slices of the split")
+    parser.add_argument("--slices", type=positive_int, default=None, metavar="N",
+                        help="only the first N slices of the split")
     parser.add_argument("--seed", type=int, default=0, help="seed of the flow-noise draws (default 0)")
     if seeds:
         parser.add_argument("--seeds", type=ints, default=None, metavar="S,S,...",

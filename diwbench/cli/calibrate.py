@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     from diwbench.jsonio import emit_json
     from diwbench.user_files import writable_output
 
-    console = Console(stderr=True)
+    console = Console(stderr=True, soft_wrap=True)
     try:
         if args.out is not None and not args.flow:
             writable_output(args.out, "baseline calibration")  # before minutes of printing

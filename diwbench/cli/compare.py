@@ -34,7 +34,7 @@ def run(args: argparse.Namespace, command: str = "diwbench compare") -> int:
     from diwbench.evaluation.stats import summary_line
     from diwbench.jsonio import emit_json
 
-    console = Console(stderr=True)
+    console = Console(stderr=True, soft_wrap=True)
     reference = getattr(args, "reference", "baseline")
     overrides = None if args.env is None else dict(args.env)
     try:

@@ -7,6 +7,7 @@ import argparse
 import json
 import os
 
+from diwbench.cli.arguments import nonnegative_float, positive_float
 from diwbench.jsonio import write_json
 
 
@@ -14,10 +15,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
     parser.add_argument("--json", metavar="FILE", help="also write the summary JSON here ('-' for stdout only)")
     parser.add_argument("--material", default="medium", help="ink preset: low, medium or high (default: medium)")
-    parser.add_argument("--side", type=float, default=6.0, help="square side (mm, default 6)")
-    parser.add_argument("--feed", type=float, default=1.0, help="nozzle speed (mm/s, default 1)")
-    parser.add_argument("--flow", type=float, default=None, help="flow (mm^3/s; default: by volume for a 0.6 mm bead)")
-    parser.add_argument("--settle", type=float, default=10.0, help="seconds to let the deposit settle (default 10)")
+    parser.add_argument("--side", type=positive_float, default=6.0, help="square side (mm, default 6)")
+    parser.add_argument("--feed", type=positive_float, default=1.0, help="nozzle speed (mm/s, default 1)")
+    parser.add_argument("--flow", type=positive_float, default=None, help="flow (mm^3/s; default: by volume for a 0.6 mm bead)")
+    parser.add_argument("--settle", type=nonnegative_float, default=10.0, help="seconds to let the deposit settle (default 10)")
     parser.add_argument("--pool", type=int, default=512, help="particle pool size (default 512)")
     parser.add_argument("--bed-cells", type=int, default=512, help="heightfield cells per side over the 18 mm bed")
     parser.add_argument("--seed", type=int, default=0)
@@ -27,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    console = Console(stderr=True)
+    console = Console(stderr=True, soft_wrap=True)
     try:
         from diwbench.sim.config import SimConfig
 

@@ -23,12 +23,15 @@ def run(args: argparse.Namespace) -> int:
     from diwbench.control.checkpoint import export
     from diwbench.jsonio import emit_json
 
-    console = Console(stderr=True)
+    console = Console(stderr=True, soft_wrap=True)
     try:
         with console.status(f"exporting the last policy of {args.checkpoint}"):
             result = export(args.checkpoint, args.out)
     except ValueError as err:
         console.print(f"[red]diwbench export: {err}[/red]")
+        return 2
+    except OSError as err:  # a checkpoint folder without its parameters, an output that cannot be written
+        console.print(f"[red]diwbench export: {args.checkpoint}: {err}[/red]")
         return 2
     console.print(f"wrote {result['bundle']} ({result['bytes']:,} bytes, step {result['step']:,}, "
                   f"sha256 {result['sha256'][:12]})")

@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
 
     from diwbench.recording import PrintLogError, read_print_log
 
-    console = Console(stderr=True)
+    console = Console(stderr=True, soft_wrap=True)
     if args.recover:
         if args.file:
             console.print("[red]diwbench log: give either FILE or --recover IN OUT, not both[/red]")

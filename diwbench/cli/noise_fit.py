@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from diwbench.cli.arguments import positive_float, positive_int
 from diwbench.jsonio import add_json_argument
 
 
@@ -21,12 +22,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--csv", type=Path, default=None,
                         help=f"measured widths CSV, columns {','.join(fit.COLUMNS)} (default: "
                              f"$DIWBENCH_SHARED_DATA/{fit.CSV_NAME} or ../shared/data/{fit.CSV_NAME})")
-    parser.add_argument("--order", type=int, default=fit.DEFAULT_ORDER, help="AR order (default 3)")
+    parser.add_argument("--order", type=positive_int, default=fit.DEFAULT_ORDER, help="AR order (default 3)")
     parser.add_argument("--out", type=Path, default=None,
                         help="coefficient JSON to write (default: flow_noise.json in the user cache, ~/.cache/diwbench)")
-    parser.add_argument("--reference-px", type=float, default=fit.REFERENCE_PX, help="intended width, px (default 12)")
-    parser.add_argument("--white-ratio", type=float, default=fit.WHITE_RATIO, help="white std / residual std")
-    parser.add_argument("--sample-spacing-mm", type=float, default=fit.SAMPLE_SPACING_MM, help="mm between samples")
+    parser.add_argument("--reference-px", type=positive_float, default=fit.REFERENCE_PX, help="intended width, px (default 12)")
+    parser.add_argument("--white-ratio", type=positive_float, default=fit.WHITE_RATIO, help="white std / residual std")
+    parser.add_argument("--sample-spacing-mm", type=positive_float, default=fit.SAMPLE_SPACING_MM, help="mm between samples")
     add_json_argument(parser, "a summary of the fit")
     parser.add_argument("--png", type=Path, default=None, help="write a figure of the measured and synthetic widths")
 
@@ -41,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from diwbench.noise import fit
     from diwbench.user_files import writable_output
 
-    console = Console(stderr=True)
+    console = Console(stderr=True, soft_wrap=True)
     csv_path = args.csv if args.csv is not None else fit.default_csv_path()
     try:
         out_path = writable_output(args.out if args.out is not None else fit.default_out_path(), "flow-noise fit")

@@ -29,7 +29,7 @@ def run(args: argparse.Namespace) -> int:
     from diwbench.recording import PrintLogError, read_print_log
     from diwbench.recording.replay import replay_log, replay_summary
 
-    console = Console(stderr=True)
+    console = Console(stderr=True, soft_wrap=True)
     try:
         log = read_print_log(args.file)
         with console.status(f"compiling and replaying {log.steps} steps"):

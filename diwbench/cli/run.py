@@ -25,18 +25,9 @@ import contextlib
 import json
 import signal
 
+from diwbench.cli.arguments import positive_int
 from diwbench.control.spec import POLICY_HELP, env_overrides_for, parse_policy
 from diwbench.jsonio import write_json
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number of steps >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number of steps >= 1, got {value}")
-    return value
 
 
 def _seed(text: str) -> int:
@@ -77,7 +68,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--slice", type=int, default=0, help="index of the slice in the task's split (default 0)")
     parser.add_argument("--split", default=None, help="override the task's split (train, held_out, all)")
     parser.add_argument("--seed", type=_seed, default=0, help="seed of the flow-noise draw (default 0)")
-    parser.add_argument("--max-steps", type=_positive_int, default=None,
+    parser.add_argument("--max-steps", type=positive_int, default=None,
                         help="step limit, >= 1 (default: the task's episode_limit)")
     parser.add_argument("--png", metavar="OUT", help="write target / deposit / under (blue) and over (red) here")
     parser.add_argument("--video", metavar="OUT", help="write a video of the print (.mp4 or .gif)")
@@ -92,7 +83,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    console = Console(stderr=True)
+    console = Console(stderr=True, soft_wrap=True)
     import jax
 
     import diwbench

@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
         console = Console(width=200)
     console.print(table)
     if errors:
-        err = Console(stderr=True)
+        err = Console(stderr=True, soft_wrap=True)
         for message in errors.values():
             err.print(f"[red]diwbench tasks: {escape(message)}[/red]")
     return 1 if errors else 0

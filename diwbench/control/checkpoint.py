@@ -88,6 +88,8 @@ def _read_json(path: str) -> Any:
             return json.load(f)
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise ValueError(f"{path}: not valid JSON ({err}); the run's record is damaged") from None
+    except OSError as err:
+        raise ValueError(f"{path}: cannot be read ({err.strerror or err})") from None
 
 
 def find_run_config(path: str) -> dict[str, Any] | None:
@@ -177,13 +179,19 @@ def _load_policy_dir(checkpoint: str, deterministic: bool, action_scale: Sequenc
     as its step_dir instead of the step folder (the bundle it was unpacked from)."""
     brax_compat.apply()
     step, step_dir = latest_checkpoint(checkpoint)
+    _read_json(os.path.join(step_dir, CHECKPOINT_CONFIG))  # a damaged network config: named, not a JSON traceback
     run = find_run_config(step_dir)
     obs_size = None
     if run is not None and run.get("observation_size"):
         obs_size = {k: tuple(v) for k, v in run["observation_size"].items()}
-    infer = brax_compat.load_policy(step_dir, deterministic=deterministic, observation_size=obs_size)
-    if obs_size is None:
-        obs_size = brax_compat.saved_observation_size(brax_compat.load_config(step_dir).to_dict())
+    try:
+        infer = brax_compat.load_policy(step_dir, deterministic=deterministic, observation_size=obs_size)
+        if obs_size is None:
+            obs_size = brax_compat.saved_observation_size(brax_compat.load_config(step_dir).to_dict())
+    except (KeyError, TypeError, FileNotFoundError) as err:  # a config without a field Brax needs, no parameters
+        raise ValueError(f"checkpoint {step_dir}: not a Brax PPO checkpoint this version reads "
+                         f"({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}; "
+                         f"{CHECKPOINT_CONFIG} and the saved parameters must both be there)") from None
     center = (run or {}).get("action_center_value")  # absent: a run from before residual policies
     scale = (run or {}).get("action_scale_value")  # absent: a run from before action scales (all 1)
     if action_scale is not None:
@@ -232,8 +240,13 @@ def export(checkpoint: str, out: str | None = None) -> dict[str, Any]:
     out = os.path.abspath(out if out is not None else os.path.join(run_dir, bundle.DEFAULT_NAME))
     if not os.path.isdir(os.path.dirname(out)):
         raise ValueError(f"--out {out}: its folder does not exist")
+    _read_json(os.path.join(step_dir, CHECKPOINT_CONFIG))
     brax_compat.apply()
-    params = brax_checkpoint.load(step_dir)
+    try:
+        params = brax_checkpoint.load(step_dir)
+    except (FileNotFoundError, ValueError) as err:  # orbax: no parameters there, or not a checkpoint it reads
+        raise ValueError(f"checkpoint {step_dir}: its parameters cannot be read ({type(err).__name__}: "
+                         f"{str(err).splitlines()[0] if str(err) else ''})") from None
     rel = os.path.relpath(step_dir, run_dir)
     with tempfile.TemporaryDirectory(prefix="diwbench_export_") as tmp:
         dst = os.path.join(tmp, rel)

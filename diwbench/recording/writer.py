@@ -130,6 +130,8 @@ class PrintLogWriter:
         start_ns = time.time_ns() if start_time_ns is None else int(start_time_ns)
         if start_ns < 0:
             raise ValueError(f"PrintLogWriter: start_time_ns must be >= 0 (ns since the epoch), got {start_time_ns}")
+        if os.path.isdir(self.path):
+            raise LogExistsError(f"{self.path}: is a folder, expected a .mcap file name")
         folder = os.path.dirname(os.path.abspath(self.path))
         os.makedirs(folder, exist_ok=True)
         try:
@@ -137,8 +139,6 @@ class PrintLogWriter:
         except FileExistsError:
             raise LogExistsError(f"{self.path}: a file exists there already; a log is never written over one "
                                  f"(choose another name, or --force / overwrite=True to replace it)") from None
-        except IsADirectoryError:
-            raise LogExistsError(f"{self.path}: is a folder, expected a .mcap file name") from None
         # no compression: chunks are one step each (flushed at once), and PNG views are compressed already
         self._writer = Writer(self._file, compression=CompressionType.NONE)
         from diwbench import __version__
