@@ -166,3 +166,10 @@ def test_the_shipped_specs_have_no_errors():
     from diwbench.registry import spec_errors
 
     assert spec_errors() == {}
+
+
+def test_every_spec_key_has_a_type():
+    """A key added to SPEC_KEYS without an entry in SPEC_TYPES would go unchecked."""
+    from diwbench.registry import SPEC_TYPES
+
+    assert set(SPEC_TYPES) == set(SPEC_KEYS)
