@@ -80,8 +80,8 @@ def run(args: argparse.Namespace) -> int:
                   f"{meta.get('slice', '?')} with {meta.get('policy', '?')}, started {meta.get('started_utc', '?')}, "
                   f"{info['steps']} steps, {info['duration_s']:.1f} s of print time"
                   + (f", mean speed {info['mean_speed_mm_s']:.3f} mm/s" if info["mean_speed_mm_s"] is not None else ""))
-    extras = [f"{info['gcode_lines']} G-code lines" if info["gcode_lines"] else "",
-              f"{info['heightfields']} heightfields" if info["heightfields"] else ""]
+    extras = [f"{info['gcode_lines']} G-code line(s)" if info["gcode_lines"] else "",
+              f"{info['heightfields']} heightfield(s)" if info["heightfields"] else ""]
     if any(extras):
         console.print("also: " + ", ".join(e for e in extras if e))
     if info["summary"]:
