@@ -57,11 +57,12 @@ def _type_error(value: Any, expected: str | None) -> str | None:
         _STR: isinstance(value, str),
         _TABLE: isinstance(value, dict),
     }.get(expected, True)
-    return None if ok else f"expected {expected}, got {value!r} ({type(value).__name__})"
+    return None if ok else f"must be {expected}, got {value!r} ({type(value).__name__})"
 
 
 def check_spec_value(key: str, value: Any, *, nullable: bool = False) -> str | None:
-    """Why `value` does not fit spec key `key` (or a SimConfig field), or None if it does."""
+    """Why `value` does not fit spec key `key` (or a SimConfig field), naming the key ("noise
+    must be a number, got 'high' (str)"), or None if it fits."""
     if value is None and nullable and key in _NULLABLE:
         return None
     if key in SPEC_TYPES:
@@ -69,13 +70,14 @@ def check_spec_value(key: str, value: Any, *, nullable: bool = False) -> str | N
         if problem is None and key == "sim":
             for field, v in value.items():
                 if field not in _SIM_TYPES or field == "material":
-                    return f"unknown sim field {field!r}; allowed: {[f for f in _SIM_FIELDS if f != 'material']}"
+                    return f"sim: unknown field {field!r}; allowed: {[f for f in _SIM_FIELDS if f != 'material']}"
                 inner = _type_error(v, _SIM_TYPES[field])
                 if inner:
-                    return f"sim.{field}: {inner}"
-        return problem
+                    return f"sim.{field} {inner}"
+        return None if problem is None else f"{key} {problem}"
     if key in _SIM_TYPES:
-        return _type_error(value, _SIM_TYPES[key])
+        problem = _type_error(value, _SIM_TYPES[key])
+        return None if problem is None else f"{key} {problem}"
     return None
 
 
@@ -93,7 +95,7 @@ def _spec_problem(spec: Any) -> str | None:
     for key, value in spec.items():
         problem = check_spec_value(key, value)
         if problem:
-            return f"{key}: {problem}"
+            return problem
     return None
 
 
@@ -214,12 +216,12 @@ def make(task_id: str, **overrides):
         elif k in _SIM_FIELDS and k != "material":
             problem = check_spec_value(k, v)
             if problem:
-                raise ValueError(f"make({task_id!r}): override {k}: {problem}")
+                raise ValueError(f"make({task_id!r}): override {problem}")
             sim_over[k] = v
         elif k in SPEC_KEYS and k not in ("base", "task"):
             problem = check_spec_value(k, v, nullable=True)
             if problem:
-                raise ValueError(f"make({task_id!r}): override {k}: {problem}")
+                raise ValueError(f"make({task_id!r}): override {problem}")
             s[k] = v
         else:
             raise ValueError(

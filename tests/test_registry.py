@@ -96,12 +96,12 @@ def spec_folder(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("toml, message", [
     ('[Bad-v0]\nbase = "Outline-v0"\nnoize = 1.0\n', "tasks/zz.toml [Bad-v0]: unknown keys ['noize']"),
-    ('[Bad-v0]\nbase = "Outline-v0"\nnoise = "high"\n', "tasks/zz.toml [Bad-v0]: noise: expected a number, got 'high'"),
-    ('[Bad-v0]\nbase = "Outline-v0"\nepisode_limit = 2.5\n', "[Bad-v0]: episode_limit: expected an integer, got 2.5"),
-    ('[Bad-v0]\nbase = "Outline-v0"\nobserve_action = "yes"\n', "[Bad-v0]: observe_action: expected true or false"),
-    ('[Bad-v0]\nbase = "Outline-v0"\nsim = { pool_size = "many" }\n', "[Bad-v0]: sim: sim.pool_size: expected an integer"),
-    ('[Bad-v0]\nbase = "Outline-v0"\nsim = { pool = 3 }\n', "[Bad-v0]: sim: unknown sim field 'pool'"),
-    ('[Bad-v0]\nbase = "Outline-v0"\nsim = 3\n', "[Bad-v0]: sim: expected a table"),
+    ('[Bad-v0]\nbase = "Outline-v0"\nnoise = "high"\n', "tasks/zz.toml [Bad-v0]: noise must be a number, got 'high'"),
+    ('[Bad-v0]\nbase = "Outline-v0"\nepisode_limit = 2.5\n', "[Bad-v0]: episode_limit must be an integer, got 2.5"),
+    ('[Bad-v0]\nbase = "Outline-v0"\nobserve_action = "yes"\n', "[Bad-v0]: observe_action must be true or false"),
+    ('[Bad-v0]\nbase = "Outline-v0"\nsim = { pool_size = "many" }\n', "[Bad-v0]: sim.pool_size must be an integer"),
+    ('[Bad-v0]\nbase = "Outline-v0"\nsim = { pool = 3 }\n', "[Bad-v0]: sim: unknown field 'pool'"),
+    ('[Bad-v0]\nbase = "Outline-v0"\nsim = 3\n', "[Bad-v0]: sim must be a table"),
     ('[Outline-v0]\ntask = "outline"\n', "task id 'Outline-v0' is defined twice"),
 ])
 def test_a_broken_spec_fails_alone_and_by_name(spec_folder, capsys, toml, message):
@@ -152,10 +152,10 @@ def test_a_spec_file_that_is_not_toml_is_reported_and_the_rest_work(spec_folder,
 
 
 @pytest.mark.parametrize("override, message", [
-    ({"noise": "abc"}, "override noise: expected a number, got 'abc'"),
-    ({"episode_limit": "10"}, "override episode_limit: expected an integer"),
-    ({"pool_size": 1.5}, "override pool_size: expected an integer"),
-    ({"observe_bead": 1}, "override observe_bead: expected true or false"),
+    ({"noise": "abc"}, "override noise must be a number, got 'abc'"),
+    ({"episode_limit": "10"}, "override episode_limit must be an integer"),
+    ({"pool_size": 1.5}, "override pool_size must be an integer"),
+    ({"observe_bead": 1}, "override observe_bead must be true or false"),
 ])
 def test_overrides_of_the_wrong_type_are_refused_by_name(override, message):
     with pytest.raises(ValueError, match=message):
