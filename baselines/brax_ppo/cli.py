@@ -22,6 +22,7 @@ def _positive_or_none(value: float | None) -> float | None:
 def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of `train` (and of `diwbench train`)."""
     from baselines.brax_ppo.config import ACTION_CENTERS, PPOConfig
+    from diwbench import distributed
 
     d = PPOConfig(task="")
     parser.add_argument("--task", help="task id, e.g. Outline-Noisy-v0 (required unless --resume)")
@@ -72,6 +73,7 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--env", type=env_override, action="append", default=[], metavar="KEY=VALUE",
                    help="an override for diwbench.make (JSON value), repeatable")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    distributed.add_arguments(parser)
 
 
 def add_eval_arguments(parser: argparse.ArgumentParser) -> None:
@@ -173,7 +175,9 @@ def run_train(args: argparse.Namespace, prog: str) -> int:
     """`train`: a PPO run (baselines.brax_ppo.train)."""
     from baselines.brax_ppo.config import PPOConfig
     from baselines.brax_ppo.train import train
+    from diwbench import distributed
 
+    distributed.initialize(args.coordinator, args.num_processes, args.process_id)  # before any JAX work
     if not args.task and not args.resume:
         raise ValueError("--task is required (unless --resume)")
     if args.resume and not args.out:

@@ -101,10 +101,10 @@ class PPOConfig:
             raise ValueError(f"init_action_std must be in [0.01, 10] (std of the actions in [-1, 1]), "
                              f"got {self.init_action_std}")
         if self.num_envs % device_count:
-            raise ValueError(f"num_envs ({self.num_envs}) must be divisible by the number of local devices "
+            raise ValueError(f"num_envs ({self.num_envs}) must be divisible by the number of devices "
                              f"({device_count}): each device steps num_envs / devices environments")
         if self.batch_size % device_count:
-            raise ValueError(f"batch_size ({self.batch_size}) must be divisible by the number of local devices "
+            raise ValueError(f"batch_size ({self.batch_size}) must be divisible by the number of devices "
                              f"({device_count}): each device takes batch_size / devices of every minibatch")
         if (self.batch_size * self.num_minibatches) % self.num_envs:
             raise ValueError(f"batch_size x num_minibatches ({self.batch_size} x {self.num_minibatches}) must be "

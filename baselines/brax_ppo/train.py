@@ -39,6 +39,7 @@ def _device_info() -> dict[str, Any]:
 
     devs = jax.local_devices()
     return {"local_device_count": len(devs), "device_count": jax.device_count(), "process_count": jax.process_count(),
+            "process_index": jax.process_index(),
             "platform": devs[0].platform, "device_kind": getattr(devs[0], "device_kind", devs[0].platform),
             "devices": [str(d) for d in devs]}
 
@@ -92,9 +93,11 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
         raise ValueError(f"out: {out} already holds checkpoints of a run; pass --resume to continue it, "
                          "or choose a new --out")
     devices = _device_info()
-    cfg.validate(devices["local_device_count"])
-    console.print(f"[bold]brax_ppo[/bold] task {cfg.task}: {devices['local_device_count']} local device(s) "
-                  f"({devices['device_kind']}), {cfg.num_envs} envs ({cfg.num_envs // devices['local_device_count']} per device)")
+    cfg.validate(devices["device_count"])  # every device of every process steps num_envs / devices envs
+    lead = devices["process_index"] == 0  # process 0 writes the run's files (Brax checkpoints on it alone)
+    console.print(f"[bold]brax_ppo[/bold] task {cfg.task}: {devices['device_count']} device(s) "
+                  f"({devices['device_kind']}) in {devices['process_count']} process(es), {cfg.num_envs} envs "
+                  f"({cfg.num_envs // devices['device_count']} per device)")
 
     t_build = time.perf_counter()
     if env is None:
@@ -136,7 +139,9 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
                    + (f", scaled by {list(scale)} per channel" if any(k != 1.0 for k in scale) else ""),
     }
     os.makedirs(out, exist_ok=True)
-    if saved is None:
+    if not lead:
+        pass
+    elif saved is None:
         write_json(cfg_path, config_record)
     else:  # keep the original record; note where and on what the run was continued
         saved.setdefault("resumes", []).append({"from_step": done, "devices": devices, "versions": _versions(),
@@ -147,7 +152,7 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
         console.print(f"resuming at step {done:,} of {total:,} ({len(legs)} training call(s) left)"
                       + (f" from {restore_path}" if restore_path else " (no checkpoint yet: from the start)"))
 
-    log = RunLog(out, total, done, console=console, progress=progress)
+    log = RunLog(out, total, done, console=console, progress=progress) if lead else None
     t0 = time.perf_counter()
     params = None
     train_walltime = 0.0
@@ -158,6 +163,8 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
             start, seg_i, ent = leg["leg_start"], leg["index"], leg["entropy_cost"]
 
             def progress_fn(step, metrics, start=start, seg_i=seg_i, ent=ent, lr=lr):
+                if log is None:  # Brax calls it on process 0 only
+                    return
                 g = start + int(step)
                 log.record(g, metrics, {"segment": seg_i, "learning_rate": lr.at(g), "entropy_cost": ent})
                 if any(k.startswith("training/") for k in metrics):
@@ -186,24 +193,29 @@ def train_with_params(cfg: PPOConfig, out: str, resume: bool = False, env=None, 
             _, params, metrics = ppo.train(**kwargs)
             last_metrics = {k: float(np.asarray(v)) for k, v in metrics.items() if np.ndim(v) == 0}
             train_walltime += last_metrics.get("training/walltime", 0.0)
-            log.flush(plot=leg is not legs[-1])
+            if log is not None:
+                log.flush(plot=leg is not legs[-1])
     finally:
-        log.close()
+        if log is not None:
+            log.close()
     wall = time.perf_counter() - t0
     steps_run = total - done
-    last_step, last_dir = latest_checkpoint(os.path.join(out, "checkpoints"))
+    last_step, last_dir = latest_checkpoint(os.path.join(out, "checkpoints")) if lead else (None, None)
     summary = {
         "task": cfg.task, "out": os.path.abspath(out), "total_steps": total, "steps_this_call": steps_run,
         "resumed_from_step": done, "wall_s": wall, "env_build_s": build_s,
         "steps_per_s": steps_run / wall if wall > 0 else None,
         "train_walltime_s": train_walltime,
         "train_steps_per_s": steps_run / train_walltime if train_walltime > 0 else None,
-        "devices": devices["local_device_count"], "device_kind": devices["device_kind"],
-        "platform": devices["platform"], "segments": len(segments),
-        "final_episode_reward": log.reward if math.isfinite(log.reward) else None,
+        "devices": devices["device_count"], "local_devices": devices["local_device_count"],
+        "processes": devices["process_count"], "process_index": devices["process_index"],
+        "steps_per_s_per_device": steps_run / wall / devices["device_count"] if wall > 0 else None,
+        "device_kind": devices["device_kind"], "platform": devices["platform"], "segments": len(segments),
+        "final_episode_reward": log.reward if log is not None and math.isfinite(log.reward) else None,
         "final_metrics": last_metrics, "checkpoint": last_dir, "checkpoint_step": last_step,
     }
-    write_json(os.path.join(out, "summary.json"), summary)
+    if lead:
+        write_json(os.path.join(out, "summary.json"), summary)
     return summary, params
 
 
