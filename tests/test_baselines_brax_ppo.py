@@ -294,7 +294,7 @@ def test_linear_lr_schedule():
 
 
 def test_config_errors_name_the_argument():
-    with pytest.raises(ValueError, match=r"num_envs \(6\) must be divisible by the number of local devices \(4\)"):
+    with pytest.raises(ValueError, match=r"num_envs \(6\) must be divisible by the number of devices \(4\)"):
         PPOConfig(task="x", num_envs=6, batch_size=8).validate(device_count=4)
     with pytest.raises(ValueError, match="batch_size"):
         PPOConfig(task="x", num_envs=4, batch_size=6).validate(device_count=4)

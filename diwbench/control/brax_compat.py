@@ -83,12 +83,51 @@ def needs_device_put_replicated() -> bool:
 
 
 def apply() -> bool:
-    """Apply fix (a) if needed; safe to call any number of times. Returns True if it patched."""
+    """Apply fixes (a) and (c) where needed; safe to call any number of times. Returns True if
+    it patched anything."""
     import jax
 
+    patched = _patch_multihost_save()
     if not needs_device_put_replicated():
-        return False
+        return patched
     jax.device_put_replicated = device_put_replicated  # type: ignore[attr-defined]
+    return True
+
+
+# ---------------------------------------------------------------------------------------------
+# (c) checkpoints of a run over several processes
+
+
+def _patch_multihost_save() -> bool:
+    """(c) In a run of several processes Brax's PPO saves checkpoints from process 0 alone, but
+    `brax.training.checkpoint.save` writes them with an Orbax checkpointer that waits for every
+    process at a barrier, so process 0 waits forever for the others (they skip the save).
+    Where jax.process_count() > 1, the save is given a checkpointer whose active processes are
+    the calling one alone. Idempotent; a no-op in a single-process run."""
+    import jax
+
+    if jax.process_count() == 1:
+        return False
+    from brax.training import checkpoint as brax_checkpoint
+
+    if getattr(brax_checkpoint.ocp, _PATCH_MARK, False):
+        return False
+    from orbax import checkpoint as ocp
+
+    class _ThisProcessOnly:  # what brax's save reads of the module: PyTreeCheckpointer(), the rest as is
+        def __getattr__(self, name):
+            return getattr(ocp, name)
+
+        @staticmethod
+        def PyTreeCheckpointer():  # noqa: N802 (the name Brax calls)
+            me = jax.process_index()
+            options = ocp.options.MultiprocessingOptions(primary_host=me, active_processes={me})
+            return ocp.Checkpointer(ocp.PyTreeCheckpointHandler(multiprocessing_options=options),
+                                    multiprocessing_options=options)
+
+    shim = _ThisProcessOnly()
+    setattr(shim, _PATCH_MARK, True)
+    brax_checkpoint.ocp = shim
     return True
 
 

@@ -39,9 +39,14 @@ POLICY_HELP = ("baseline | constant:SPEED,OFFSET | width-feedback[:GAIN] | width
 _FACTORY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za-z_][A-Za-z0-9_]*")
 
 
+_BUILTIN_NAMES = ("baseline", "planner", "constant", "width-feedback", "width-integral", "width-integral-path",
+                  "flow-estimate", "flow-oracle")
+
+
 def is_factory(text: str) -> bool:
     """True if the POLICY string has the form package.module:factory (a user's controller)."""
-    return bool(_FACTORY.fullmatch(text)) and not os.path.exists(text)
+    builtin = text.split(":")[0] in _BUILTIN_NAMES  # "constant:fast" is a bad constant, not a module
+    return bool(_FACTORY.fullmatch(text)) and not builtin and not os.path.exists(text)
 
 
 def load_factory(text: str) -> Callable:
