@@ -65,14 +65,11 @@ proof: $(VENV)/.installed
 # and group of controllers that share a batch), LEADERBOARD_ARGS adds more records (e.g. PPO's).
 RECORDS ?= docs/leaderboard/records
 SUITES ?= thingi10k abc procedural-heldout
-FE_OBS := --env observe_action=true --env action_history=6 --env observe_bead=true --env deposit_view=height --env bead_mask_overlap=true
 leaderboard: $(VENV)/.installed
 	mkdir -p $(RECORDS)
 	for s in $(SUITES); do \
-	  $(PY) -m diwbench evaluate --task Outline-Noisy-v1 --suite $$s --policy width-feedback --policy flow-oracle \
-	    --json $(RECORDS)/Outline-Noisy-v1-$$s-laws.json --no-progress && \
-	  $(PY) -m diwbench evaluate --task Outline-Noisy-v1 --suite $$s --policy flow-estimate $(FE_OBS) \
-	    --json $(RECORDS)/Outline-Noisy-v1-$$s-flow-estimate.json --no-progress && \
+	  $(PY) -m diwbench evaluate --task Outline-Noisy-v1 --suite $$s --policy width-feedback --policy flow-estimate \
+	    --policy flow-oracle --env bead_mask_overlap=true --json $(RECORDS)/Outline-Noisy-v1-$$s-builtin.json --no-progress && \
 	  $(PY) -m diwbench evaluate --task Infill-Noisy-v1 --suite $$s --policy flow-oracle \
 	    --json $(RECORDS)/Infill-Noisy-v1-$$s-oracle.json --no-progress || exit 1; \
 	done
