@@ -250,7 +250,14 @@ def test_the_leaderboard_ranks_records_and_writes_its_pages(tiny_record, tmp_pat
     expected = sorted([record, baseline, worse], key=lambda r: -r["score"]["score"])
     assert order == [r["policy"]["spec"] for r in expected] and "cut" not in order
     assert any("cut" in n for n in board["left_out"])
-    assert "| 1 |" in md.read_text() and "data:image/png;base64," in page.read_text()
+    text = md.read_text()
+    assert "| 1 |" in text and "data:image/png;base64," in page.read_text()
+    assert "path planner (reference)" in text and "path planner (reference)" in page.read_text()
+    for r in (record, worse):  # controllers scored in one batch share a command: it is listed once
+        r["command"] = "diwbench evaluate --policy a --policy b"
+    from diwbench.benchmark.leaderboard import rank, to_markdown
+    one = to_markdown(rank([record, worse])[0])
+    assert one.count("diwbench evaluate --policy a --policy b") == 1
     bad = tmp_path / "bad.json"
     bad.write_text("{}")
     assert main(["leaderboard", str(bad)]) == 2

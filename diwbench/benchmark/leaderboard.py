@@ -90,6 +90,18 @@ def _cells(i: int, r: dict[str, Any]) -> list[str]:
             _p(r["p_one_sided"]), f"{r['mean_offset_mm']:.4f}", r["device"], r["commit"][:7], r["date"]]
 
 
+def _planner_cells(rows) -> list[str]:
+    """The reference row: the path planner under the same draws (score 0 by definition)."""
+    r = rows[0]
+    return ["", "path planner (reference)", "0", "", "", "", "", f"{r['planner_offset_mm']:.4f}", "", "", ""]
+
+
+def commands(rows) -> list[str]:
+    """The distinct commands that reproduce a board's rows, in rank order (controllers scored in
+    one batch share one command)."""
+    return list(dict.fromkeys(r["command"] for r in rows if r["command"]))
+
+
 def to_markdown(ranked: dict, notes: Sequence[str] = ()) -> str:
     """The leaderboard as markdown: one table per task and suite."""
     lines = []
@@ -100,7 +112,8 @@ def to_markdown(ranked: dict, notes: Sequence[str] = ()) -> str:
                   "Score: the mean improvement over the planner (um; higher is better).", "",
                   "| " + " | ".join(COLUMNS) + " |", "|" + " --- |" * len(COLUMNS)]
         lines += ["| " + " | ".join(_cells(i, r)) + " |" for i, r in enumerate(rows)]
-        lines += ["", "Reproduce: " + "; ".join(f"`{r['command']}`" for r in rows if r["command"]), ""]
+        lines += ["| " + " | ".join(_planner_cells(rows)) + " |"]
+        lines += ["", "Reproduce: " + "; ".join(f"`{c}`" for c in commands(rows)), ""]
     if notes:
         lines += ["Left out:", ""] + [f"- {n}" for n in notes] + [""]
     return "\n".join(lines)
@@ -131,8 +144,9 @@ def to_html(ranked: dict, notes: Sequence[str] = (), title: str = "diwbench lead
         parts.append("<table><tr>" + "".join(f"<th>{esc(c)}</th>" for c in COLUMNS) + "</tr>")
         for i, r in enumerate(rows):
             parts.append("<tr>" + "".join(f"<td>{esc(c)}</td>" for c in _cells(i, r)) + "</tr>")
+        parts.append("<tr>" + "".join(f"<td>{esc(c)}</td>" for c in _planner_cells(rows)) + "</tr>")
         parts.append("</table><p>Reproduce:</p><ul>" + "".join(
-            f"<li><code>{esc(r['command'])}</code></li>" for r in rows if r["command"]) + "</ul>")
+            f"<li><code>{esc(c)}</code></li>" for c in commands(rows)) + "</ul>")
     if notes:
         parts.append("<h2>Left out</h2><ul>" + "".join(f"<li>{esc(n)}</li>" for n in notes) + "</ul>")
     parts.append("</body></html>")
