@@ -1,6 +1,6 @@
 """Compatibility fixes for brax 0.14.2 on jax >= 0.10; drop this module once Brax releases fixes.
 
-Two problems, each with the smallest fix that leaves Brax's own code unchanged:
+Three problems, each with the smallest fix that leaves Brax's own code unchanged:
 
 (a) `jax.device_put_replicated` was removed in jax 0.10 (accessing it raises AttributeError:
     "jax.device_put_replicated is deprecated ..."), but `brax.training.agents.ppo.train`,
@@ -29,6 +29,13 @@ Two problems, each with the smallest fix that leaves Brax's own code unchanged:
     observation size is a `specs.Array` of the last axis only; `load_policy` takes the true
     size as an argument or turns the saved one back into tuples (the shapes serve only the
     networks' `init`, which loading does not call).
+
+(c) In a run of several processes, `brax.training.checkpoint.save` (called by `ppo.train` on
+    process 0 alone) cannot write: its Orbax checkpointer waits for every process at a barrier,
+    and Orbax refuses the host-local `jax.Array`s it is given ("Cannot serialize host local
+    jax.Array ... in multi-host setting"), after which the run hangs in its next collective.
+    `apply()` gives that save a checkpointer of the calling process alone that writes numpy
+    values (`_patch_multihost_save`).
 """
 
 from __future__ import annotations
@@ -99,11 +106,22 @@ def apply() -> bool:
 
 
 def _patch_multihost_save() -> bool:
-    """(c) In a run of several processes Brax's PPO saves checkpoints from process 0 alone, but
-    `brax.training.checkpoint.save` writes them with an Orbax checkpointer that waits for every
-    process at a barrier, so process 0 waits forever for the others (they skip the save).
+    """(c) In a run of several processes Brax's PPO saves checkpoints from process 0 alone, and
+    `brax.training.checkpoint.save` fails there in two ways:
+
+    - it writes them with an Orbax checkpointer that waits for every process at a barrier, so
+      process 0 would wait forever for the others (they skip the save);
+    - the parameters it saves are host-local `jax.Array`s (`_unpmap` takes the first local
+      shard of the pmapped state), and Orbax refuses any fully addressable `jax.Array` when
+      jax.process_count() > 1 ("ValueError: Cannot serialize host local jax.Array ... in
+      multi-host setting"). Process 0 then leaves training with that error while the other
+      processes wait in the next collective (`pmap.assert_is_replicated`), and process 0's
+      exit waits in turn at JAX's shutdown barrier: the run hangs instead of failing.
+
     Where jax.process_count() > 1, the save is given a checkpointer whose active processes are
-    the calling one alone. Idempotent; a no-op in a single-process run."""
+    the calling one alone and that writes every `jax.Array` as the numpy array of its value (what
+    `brax.training.checkpoint.load` restores in any case: it asks for `np.ndarray`s). Idempotent;
+    a no-op in a single-process run."""
     import jax
 
     if jax.process_count() == 1:
@@ -122,8 +140,35 @@ def _patch_multihost_save() -> bool:
         def PyTreeCheckpointer():  # noqa: N802 (the name Brax calls)
             me = jax.process_index()
             options = ocp.options.MultiprocessingOptions(primary_host=me, active_processes={me})
-            return ocp.Checkpointer(ocp.PyTreeCheckpointHandler(multiprocessing_options=options),
-                                    multiprocessing_options=options)
+            return _HostValuesCheckpointer(ocp.PyTreeCheckpointHandler(multiprocessing_options=options),
+                                           multiprocessing_options=options)
+
+    class _HostValuesCheckpointer(ocp.Checkpointer):
+        def save(self, directory, *args, **kwargs):  # Brax: save(path, params, force=True, save_args=...)
+            if args:
+                args = (_host_values(args[0]), *args[1:])
+            elif "item" in kwargs:
+                kwargs["item"] = _host_values(kwargs["item"])
+            if "save_args" in kwargs:  # the same tree as the item's
+                kwargs["save_args"] = _state_dicts(kwargs["save_args"])
+            return super().save(directory, *args, **kwargs)
+
+    def _is_struct(x):
+        return getattr(type(x), "_flax_dataclass", False)
+
+    def _state_dicts(tree):
+        """Flax struct dataclasses as their state dicts, which is how Orbax writes them; a numpy
+        field may not stay numpy in the dataclass itself (Brax's UInt64 turns it back into a
+        jax.Array)."""
+        from flax import serialization
+
+        return jax.tree_util.tree_map(lambda x: serialization.to_state_dict(x) if _is_struct(x) else x, tree,
+                                      is_leaf=_is_struct)
+
+    def _host_values(tree):
+        import numpy as np
+
+        return jax.tree_util.tree_map(lambda x: np.asarray(x) if isinstance(x, jax.Array) else x, _state_dicts(tree))
 
     shim = _ThisProcessOnly()
     setattr(shim, _PATCH_MARK, True)
