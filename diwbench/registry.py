@@ -26,7 +26,7 @@ SPEC_KEYS = (
     "task", "description", "base", "sim", "material", "noise", "dataset", "split", "dataset_kwargs",
     "flow_mm3_s", "planned_speed_mm_s", "travel_substeps", "final_settle_s",
     "coverage_threshold_mm", "height_scale_mm", "deposit_view", "observe_action", "action_history", "observe_bead", "bead_mask_overlap", "std_weight",
-    "episode_limit",
+    "episode_limit", "effects",
 )
 """Keys a task spec (and an override of `make`) may set."""
 

@@ -12,6 +12,10 @@ One control step (distance-based discretisation, Piovarci et al. 2022):
   (lift, move, lower; no flow) to the start of the next run, in the last `travel_substeps` of
   its `substeps` substeps (the printing move gets the others).
   The step that ends the path lifts the nozzle and lets the deposit settle `final_settle_s`.
+  With `effects` (diwbench.envs.effects: flow gain, pressure build-up, ooze, flow drift,
+  spreading, evaporation, bed height and tilt, backlash, camera offset, gain and bias) their
+  terms change the step's flow, the nozzle's executed position, the deposit or the view; with
+  every effect off (the default) the step is the nominal one, unchanged.
 Observation: {"pixels/view": (84, 84, 3)} in-situ view (diwbench.envs.observation); with
   `observe_action`, also {"state": (2 K,)}: the K = `action_history` actions the env executed
   last, newest first, (speed, offset) each (clipped to [-1, 1]; before the first step, the
@@ -45,10 +49,11 @@ from flax import struct
 from diwbench import noise as flow_noise
 from diwbench.data import SliceBatch, SliceConfig, load_slice_batch
 from diwbench.envs import bead_profile as bead_profile_lib
+from diwbench.envs import effects as effects_lib
 from diwbench.envs import metrics as metrics_lib
 from diwbench.envs import reward as reward_lib
 from diwbench.envs import route as route_lib
-from diwbench.envs.observation import PIXELS_KEY, STATE_KEY, pixels_observation
+from diwbench.envs.observation import MASK_FRACTION, PIXELS_KEY, STATE_KEY, VIEW_PIXELS, mask_bounds, pixels_observation
 from diwbench.sim import gantry
 from diwbench.sim.config import SimConfig, _check_int
 from diwbench.sim.materials import _check_range
@@ -81,6 +86,8 @@ class PrintState:
     steps: control steps taken. key: PRNG key of the episode. recent_actions: (K, 2) the K
     actions executed last, newest first, clipped to [-1, 1] (before the first step: the
     planned speed's, offset 0); K is the env's action_history. `last_action` is its first row.
+    run_start_s: print time (s) at which the current print run started (the pressure build-up
+    of `effects` counts from it).
     """
 
     sim: SimState
@@ -92,6 +99,7 @@ class PrintState:
     steps: jax.Array
     key: jax.Array
     recent_actions: jax.Array
+    run_start_s: jax.Array = 0.0
 
     @property
     def last_action(self) -> jax.Array:
@@ -156,6 +164,9 @@ class PrintEnv(Env):
         material too; a controller then knows the read is not this bead's.
       std_weight: infill only, weight (mm^2 per mm) of the height-std term of the score.
       episode_limit: step limit suggested to training wrappers (`episode_length`).
+      effects: physics the nominal step leaves out, {parameter: value} of
+        `diwbench.envs.effects.PARAMS` (e.g. {"flow_gain": 1.2, "pressure_lag_s": 0.8});
+        None or {} (the default), or every parameter at its off value: the nominal step.
     """
 
     task: str = ""
@@ -184,6 +195,7 @@ class PrintEnv(Env):
         bead_mask_overlap: bool = False,
         std_weight: float = 100.0,
         episode_limit: int = 1000,
+        effects: dict | None = None,
         task_id: str = "",
     ):
         if self.task not in route_lib.TASKS:
@@ -224,6 +236,8 @@ class PrintEnv(Env):
         self.bead_mask_overlap = bead_mask_overlap
         self.std_weight = _number("std_weight", std_weight, 0.0, 1e6, "mm^2/mm")
         self.episode_limit = _integer("episode_limit", episode_limit, 1, 1_000_000)
+        self.effect_values = effects_lib.check_effects(effects)
+        self.effects = effects_lib.Effects.from_values(self.effect_values) if self.effect_values else None
         if slices is None:
             if slice_config is None:
                 slice_config = SliceConfig(bed_size_mm=cfg.bed_size_mm, resolution=cfg.bed_cells,
@@ -296,10 +310,11 @@ class PrintEnv(Env):
             sim=sim_state, slice_index=index, s=route.first_s, offset=jnp.zeros(()),
             noise=self.noise_params.init(k_noise), score=jnp.zeros(()), steps=jnp.zeros((), jnp.int32),
             key=k_ep, recent_actions=jnp.tile(self._initial_action()[None], (self.action_history, 1)),
+            run_start_s=jnp.zeros(()),
         )
         deposit = sim_state.heightfield  # the empty bed: no particle is active yet
         C, T = self._coverage(deposit), self._target(route)
-        obs = self._observation(pstate, route, deposit, T)
+        obs = self._observation(pstate, route, deposit, T, self.effects)
         metrics = self._metrics(pstate, route, deposit, C, T, jnp.ones(()))
         return State(pipeline_state=pstate, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()),
                      metrics=metrics, info={})
@@ -329,13 +344,22 @@ class PrintEnv(Env):
     def step_with_flow(self, state: State, action: jax.Array, flow_factor) -> State:
         """`step` with the step's flow factor given (a multiple of the nominal flow, () >= 0)
         instead of drawn from the flow noise: for replaying a recording under a model of its
-        flow (`diwbench.recording.mismatch`). The noise state is left as it was."""
+        flow. The noise state is left as it was."""
         factor = jnp.maximum(jnp.asarray(flow_factor, jnp.float32), 0.0)
         return self._step(state, action, state.pipeline_state.noise, factor)
 
-    def _step(self, state: State, action: jax.Array, noise_state, factor) -> State:
+    def step_with_effects(self, state: State, action: jax.Array, effects: effects_lib.Effects,
+                          flow_factor=1.0) -> State:
+        """`step_with_flow` under the given `effects` (a `diwbench.envs.effects.Effects`, may be
+        traced and batched) instead of the env's own: for fitting the physics a recording shows
+        (`diwbench.mismatch`)."""
+        factor = jnp.maximum(jnp.asarray(flow_factor, jnp.float32), 0.0)
+        return self._step(state, action, state.pipeline_state.noise, factor, effects)
+
+    def _step(self, state: State, action: jax.Array, noise_state, factor, effects=None) -> State:
         ps: PrintState = state.pipeline_state
         cfg = self.sim.config
+        fx = self.effects if effects is None else effects
         route = route_lib.take(self.routes, ps.slice_index)
         action = jnp.clip(jnp.nan_to_num(jnp.asarray(action, jnp.float32)), -1.0, 1.0)
         speed = action_speed(action[0])
@@ -346,15 +370,31 @@ class PrintEnv(Env):
         target = jnp.concatenate([adv.xy, jnp.array([cfg.print_height_mm])])
         run_done, path_done, s_next, next_xy = adv.run_done, adv.path_done, adv.s_next, adv.next_xy
 
-        flow = jnp.where(finished, 0.0, self.flow_mm3_s * factor)
         exit_speed = jnp.where(run_done, 0.0, speed)
+        landing_z, spread_scale = None, None
+        if fx is None:
+            flow = jnp.where(finished, 0.0, self.flow_mm3_s * factor)
+        else:  # the effects' terms (diwbench.envs.effects)
+            xy = effects_lib.backlash(fx, ps.sim.nozzle_pos[:2], adv.xy)
+            target = jnp.concatenate([xy, effects_lib.nozzle_z(fx, xy, cfg.print_height_mm, cfg.bed_size_mm)[None]])
+            next_xy = effects_lib.backlash(fx, xy, next_xy)
+            landing_z = effects_lib.nozzle_z(fx, next_xy, cfg.print_height_mm, cfg.bed_size_mm)
+            duration = gantry.plan_move(ps.sim.nozzle_pos, target, ps.sim.nozzle_speed, speed, exit_speed,
+                                        cfg.gantry_max_speed_mm_s, cfg.gantry_max_accel_mm_s2).duration
+            gain, extra = effects_lib.flow_terms(fx, ps.sim.time - ps.run_start_s, ps.sim.time, duration, run_done)
+            flow = jnp.where(finished, 0.0, self.flow_mm3_s * factor * gain + extra)
+            factor = factor * gain + extra / max(self.flow_mm3_s, 1e-9)
+            spread_scale = fx.spreading_factor
         # A finished env holds still: a zero-length move of no duration.
         target = jnp.where(finished, ps.sim.nozzle_pos, target)
         # Then travel to the next run (to next_xy), or settle at the end of the path, or nothing.
         settle = jnp.where(path_done & ~finished, self.final_settle_s, 0.0)
         travel = run_done & ~path_done & ~finished
         sim_state = self._advance(ps.sim, target, speed, exit_speed, flow, next_xy, travel,
-                                  path_done & ~finished, settle)
+                                  path_done & ~finished, settle, landing_z=landing_z, spread_scale=spread_scale)
+        if fx is not None:
+            sim_state = sim_state.replace(
+                heightfield=effects_lib.evaporate(fx, sim_state.heightfield, sim_state.time - ps.sim.time))
 
         deposit, C, T, score = self._deposit_and_score(sim_state, route)
         reward = jnp.where(finished, 0.0, (score - ps.score) * self.reward_scale)
@@ -365,25 +405,27 @@ class PrintEnv(Env):
             score=score, steps=ps.steps + jnp.where(finished, 0, 1),
             recent_actions=jnp.where(finished, ps.recent_actions,
                                      jnp.concatenate([action[None], ps.recent_actions[:-1]])),
+            run_start_s=jnp.where(travel, sim_state.time, ps.run_start_s),
         )
-        obs = self._observation(new_ps, route, deposit, T)
+        obs = self._observation(new_ps, route, deposit, T, fx)
         metrics = self._metrics(new_ps, route, deposit, C, T, jnp.where(finished, 1.0, factor))
         done = jnp.asarray(path_done | finished, jnp.float32)
         return state.replace(pipeline_state=new_ps, obs=obs, reward=reward, done=done, metrics=metrics)
 
     # ---- parts of a step ----------------------------------------------------------------------
     def _advance(self, st: SimState, target, feed, exit_speed, flow, next_xy, travel, lift_only,
-                 settle_s) -> SimState:
+                 settle_s, landing_z=None, spread_scale=None) -> SimState:
         """The simulator's part of a step, one `Simulator.move` of `substeps` substeps: the
         printing move to `target` (mm) at `feed` (mm/s), arriving at `exit_speed`, extruding
         `flow` (mm^3/s); then, if `travel`, the travel (lift, straight move, lower; no flow) to
         `next_xy`, or, if `lift_only`, a lift and a wait of `settle_s` (s), in the move's last
         `travel_substeps` substeps (so every step takes the same number of substeps under vmap
-        and none is spent on phases that do not happen)."""
+        and none is spent on phases that do not happen). landing_z: the nozzle's height where
+        the travel lands (None: the print height); spread_scale: see `Simulator.move`."""
         cfg = self.sim.config
         up = jnp.array([0.0, 0.0, self._lift_mm])
         lifted = target + up
-        landing = jnp.concatenate([next_xy, jnp.array([cfg.print_height_mm])])
+        landing = jnp.concatenate([next_xy, jnp.array([cfg.print_height_mm]) if landing_z is None else landing_z[None]])
         waypoints = jnp.stack([
             lifted,
             jnp.where(travel, landing + up, lifted),
@@ -392,7 +434,7 @@ class PrintEnv(Env):
         follow_up = gantry.plan_travel(target, waypoints, settle_s, travel | lift_only,
                                        cfg.gantry_max_speed_mm_s, cfg.gantry_max_accel_mm_s2)
         return self.sim.move(st, target, feed, exit_speed, flow, travel=follow_up,
-                             travel_substeps=self.travel_substeps)
+                             travel_substeps=self.travel_substeps, spread_scale=spread_scale)
 
     def _deposit_and_score(self, sim_state: SimState, route):
         """The deposit (n, n) mm, its coverage C, the target T and the whole-bed score (mm^2)."""
@@ -415,14 +457,20 @@ class PrintEnv(Env):
         """(2,) the `last_action` of a fresh episode: the planned speed, offset 0."""
         return jnp.array([speed_action(self.planned_speed_mm_s), 0.0], jnp.float32)
 
-    def _observation(self, ps: PrintState, route, deposit, T):
+    def _observation(self, ps: PrintState, route, deposit, T, fx=None):
         heading = route_lib.heading_at(route, ps.s)
         threshold = self.coverage_threshold_mm if self.deposit_view == "coverage" else None
+        centre = ps.sim.nozzle_pos[:2] if fx is None else effects_lib.camera_centre(fx, ps.sim.nozzle_pos[:2])
         obs = pixels_observation(
-            deposit, T, route.path.astype(jnp.float32), ps.sim.nozzle_pos[:2],
+            deposit, T, route.path.astype(jnp.float32), centre,
             heading, bed_size_mm=self.sim.config.bed_size_mm, height_threshold_mm=threshold,
             height_scale_mm=self.height_scale_mm, state=ps.recent_actions.reshape(-1) if self.observe_action else None,
         )
+        if fx is not None:
+            lo, hi = mask_bounds(VIEW_PIXELS, MASK_FRACTION)
+            keep = jnp.ones((VIEW_PIXELS, VIEW_PIXELS), bool).at[lo:hi, lo:hi].set(False)
+            view = obs[PIXELS_KEY]
+            obs[PIXELS_KEY] = view.at[..., 0].set(effects_lib.camera_response(fx, view[..., 0], keep))
         if self.observe_bead:
             bead = self._bead_profile(obs[PIXELS_KEY][..., 0], route, ps.s, ps.sim.nozzle_pos[:2], heading)
             obs[STATE_KEY] = jnp.concatenate([obs[STATE_KEY], bead]) if STATE_KEY in obs else bead
@@ -461,7 +509,7 @@ class PrintEnv(Env):
             "final_settle_s": self.final_settle_s, "episode_limit": self.episode_limit,
             "deposit_view": self.deposit_view, "observe_action": self.observe_action,
             "action_history": self.action_history, "observe_bead": self.observe_bead,
-            "bead_mask_overlap": self.bead_mask_overlap,
+            "bead_mask_overlap": self.bead_mask_overlap, "effects": dict(self.effect_values),
         }
 
 

@@ -189,7 +189,7 @@ class Simulator:
 
     # ---- moves -------------------------------------------------------------------------------
     def move(self, state: SimState, target, feed, exit_speed, flow, min_duration=0.0,
-             travel: gantry.Travel | None = None, travel_substeps: int = 0) -> SimState:
+             travel: gantry.Travel | None = None, travel_substeps: int = 0, spread_scale=None) -> SimState:
         """Move the nozzle in a straight line to `target` (3,) mm, cruising at most at `feed`
         (mm/s), arriving at `exit_speed` (mm/s), extruding Q = `flow` (mm^3/s). The move lasts at
         least `min_duration` (s): the nozzle waits at `target` for the rest (a dwell is a
@@ -200,7 +200,9 @@ class Simulator:
         `gantry.plan_travel`) that is active, the follow-up takes the last `travel_substeps`
         (static, < substeps) of them and the printing move the others. The heightfield spreads
         `spreads_per_move` times, at the substeps that end each equal share of the count, each
-        time by the time passed since the last.
+        time by the time passed since the last (times `spread_scale`, a factor that may be traced,
+        where one is given: the deposit spreads as an ink of that many times lower viscosity
+        would; None leaves the step as it is).
         """
         cfg = self.config
         target = jnp.asarray(target, jnp.float32)
@@ -230,8 +232,9 @@ class Simulator:
             else:
                 tip = jnp.where(printing, tip_print, gantry.travel_position(travel, (i + 1 - k_print) * dt_post))
             spread = (i + 1) % every == 0
+            spread_dt = t_now - t_spread if spread_scale is None else (t_now - t_spread) * spread_scale
             st = self.substep(st, tip, jnp.where(printing, flow, 0.0), jnp.where(printing, dt_print, dt_post),
-                              spread=spread, spread_dt=t_now - t_spread)
+                              spread=spread, spread_dt=spread_dt)
             st = st.replace(nozzle_speed=jnp.where(printing, speed, 0.0))
             return (st, jnp.where(spread, t_now, t_spread)), None
 
