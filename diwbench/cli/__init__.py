@@ -28,8 +28,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "print": ("diwbench.cli.print_cmd", "print a task's slice on a printer over its serial port (or fake://) and log it"),
     "log": ("diwbench.cli.log", "show what a print log (MCAP) holds, also one cut short"),
     "replay": ("diwbench.cli.replay", "replay a print log's commands in the simulator and show where they differ"),
-    "mismatch": ("diwbench.cli.mismatch", "locate where a print log and the simulator differ, and fit the physics left out"),
-    "bench": ("diwbench.cli.bench", "benchmarks (sim, env, policy, slice), each printing JSON"),
+    "mismatch": ("diwbench.cli.mismatch", "where print logs and the simulator differ, which physics is left out, fitted and checked"),
+    "bench": ("diwbench.cli.bench", "benchmarks (sim, env, policy, slice, mismatch), each printing JSON"),
 }
 PLUGIN_GROUP = "diwbench.commands"
 

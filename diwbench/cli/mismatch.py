@@ -1,75 +1,105 @@
-"""`diwbench mismatch`: where a recorded print and the simulator differ, which physics the
-simulator leaves out (flow level, pressure build-up at run starts, flow drift), fitted, and how
-much each model closes the gap (`diwbench.recording.mismatch`).
+"""`diwbench mismatch`: where recorded prints and the simulator differ, which physics the
+simulator leaves out (an effect of the library, two, or none of them: "unexplained"), fitted
+with intervals and checked on held-out steps (`diwbench.mismatch`, docs/mismatch.md).
 
-    diwbench mismatch logs/print.mcap --png out/mismatch.png --json out/mismatch.json
+    diwbench mismatch logs/print.mcap --report out/mismatch --json out/mismatch.json
+    diwbench mismatch day/*.mcap --write-task out/fitted.toml       # prints of one day, fitted together
 """
 
 from __future__ import annotations
 
 import argparse
 
-from diwbench.jsonio import emit_json
+from diwbench.jsonio import add_json_argument, emit_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("file", help="a print log (.mcap) with views")
-    parser.add_argument("--noise", choices=("off", "seed"), default="off",
-                        help="the replay's own flow noise: none (default: the models stand for the flow) or the "
-                             "log's recorded seed (the models come on top of it)")
-    parser.add_argument("--grid", type=int, default=None, help="values per batched replay (default 12; fewer: faster, coarser)")
-    parser.add_argument("--windows", type=int, default=None, help="windows of the flow_drift model (default 8)")
-    parser.add_argument("--png", metavar="OUT", help="write the residual per step and the fitted flows here")
-    parser.add_argument("--json", nargs="?", const="-", metavar="FILE",
-                        help="write the result as JSON to FILE (no FILE: to stdout)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from diwbench.mismatch import choose
+    from diwbench.mismatch.explain import CHANCE, PAIRS
+    from diwbench.mismatch.fit import ITERATIONS, WINDOW
+    from diwbench.mismatch.library import LIBRARY
+
+    parser.add_argument("files", nargs="+", metavar="LOG", help="print logs (.mcap) with views: prints of one task")
+    parser.add_argument("--effects", default=None, metavar="A,B,...",
+                        help=f"the library's effects to try (default: all of {','.join(LIBRARY)})")
+    parser.add_argument("--pairs", type=int, default=PAIRS,
+                        help=f"pair up this many of the best single effects where none reaches its floor (default {PAIRS}; 0: no pairs)")
+    parser.add_argument("--iterations", type=int, default=ITERATIONS,
+                        help=f"Gauss-Newton rounds of each physics fit after its first step (default {ITERATIONS})")
+    parser.add_argument("--window", type=int, default=WINDOW,
+                        help=f"steps per held-out window (default {WINDOW})")
+    parser.add_argument("--chance", type=int, default=CHANCE,
+                        help=f"replays with the particles' chance redrawn, per recording (default {CHANCE}, at least 2)")
+    parser.add_argument("--floor-factor", type=float, default=None,
+                        help=f"a model reaches the floor within this factor of the chance floor (default: "
+                             f"{choose.FLOOR_FACTOR['simulation']:g} for simulated logs, {choose.FLOOR_FACTOR['printer']:g} "
+                             "for a printer's, the blind printer model's; measure your printer's on a nominal print, "
+                             "docs/mismatch.md)")
+    parser.add_argument("--batch", type=int, default=None, help="replays per compiled call (default: 8 on a CPU, 32 else)")
+    parser.add_argument("--report", metavar="DIR", help="write report.md and its figures into DIR")
+    parser.add_argument("--png", metavar="OUT", help="write the located mismatch's figure here")
+    parser.add_argument("--write-task", metavar="OUT.toml",
+                        help="write the recordings' task with the fitted physics as a task spec (its effects table)")
+    add_json_argument(parser)
+    parser.add_argument("--no-progress", action="store_true", help="no progress display")
 
 
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.table import Table
 
+    from diwbench.mismatch import explain_mismatch, summary
+    from diwbench.mismatch.report import verdict_text, write_report, write_task
     from diwbench.recording import read_print_log
-    from diwbench.recording.mismatch import GRID, MODELS, WINDOWS, explain_mismatch, mismatch_summary
 
     console = Console(stderr=True)
     try:
-        log = read_print_log(args.file)
-        with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                      TextColumn("batched replays"), TimeElapsedColumn(), console=console,
-                      disable=args.no_progress) as bar:
-            task = bar.add_task("compiling and replaying", total=None)
-            out = explain_mismatch(log, noise_free=args.noise == "off", grid=args.grid or GRID,
-                                   windows=args.windows or WINDOWS,
-                                   on_replay=lambda d, n: bar.update(task, completed=d, total=n, description="fitting"))
-    except ValueError as err:  # PrintLogError, or a bad --grid / --windows
+        effects = None if args.effects is None else [e.strip() for e in args.effects.split(",") if e.strip()]
+        if args.floor_factor is not None and not args.floor_factor > 0:
+            raise ValueError(f"--floor-factor must be a positive number, got {args.floor_factor}")
+        logs = [read_print_log(f) for f in args.files]
+        with console.status("compiling the replay", spinner="dots") as status:
+            def progress(stage, replays):
+                if not args.no_progress:
+                    status.update(f"{stage}: {replays} replays")
+
+            out = explain_mismatch(logs, effects=effects, pairs=args.pairs, iterations=args.iterations,
+                                   window=args.window, chance=args.chance, floor_factor=args.floor_factor,
+                                   batch=args.batch, on_progress=progress)
+    except ValueError as err:  # PrintLogError, or a bad option
         console.print(f"[red]diwbench mismatch: {err}[/red]")
         return 2
-    summary = {"file": args.file, **mismatch_summary(out)}
+    s = summary(out)
+    if args.report:
+        s["report"] = write_report(out, args.report, title=", ".join(args.files))
     if args.png:
-        from diwbench.recording.plot import plot_mismatch
+        from diwbench.mismatch.plots import plot_located
 
-        plot_mismatch(out, args.png, title=args.file)
-        summary["png"] = args.png
-    if emit_json(args.json, summary):
+        plot_located(out, args.png, title=", ".join(args.files))
+        s["png"] = args.png
+    if args.write_task:
+        s["task_file"] = args.write_task
+        s["task_spec"] = write_task(out, args.write_task)
+    if emit_json(args.json, s):
         return 0
-    loc = summary["located"]
-    where = (f"from step {loc['first_step_over']} ({loc['steps_over_tolerance']} of {summary['steps']} steps over "
-             f"the replay tolerance), most at step {loc['worst_step']}" if loc["first_step_over"] is not None
-             else "nowhere over the replay tolerance")
-    console.print(f"mismatch: {where}; the recording holds {loc['recording_holds']} than the simulation"
-                  + (f"; {100 * loc['share_in_run_starts']:.0f}% of it in the first 1.5 s of runs "
-                     f"({100 * loc['run_start_share_of_steps']:.0f}% of the steps)" if loc["share_in_run_starts"] else ""))
-    if not summary["models"]:
-        console.print("the simulation reproduces the recording within the replay's tolerance: nothing to explain")
-        return 0
-    for name, m in summary["models"].items():
-        params = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in m["params"].items()
-                           if k != "factors")
-        console.print(f"  {name:13s} residual {loc['expected_residual']:.4f} -> {m['expected_residual']:.4f} "
-                      f"({params})" + ("  [bold]<- named[/bold]" if name == summary["best"] else ""))
-    if summary["best"]:
-        console.print(f"left out: {MODELS[summary['best']]}")
-    else:
-        console.print("no model of the flow explains it beyond the replays' chance: the mismatch lies elsewhere")
+    nom = s["nominal"]
+    for rec in s["located"]["recordings"]:
+        console.print(f"{rec['path']}: the recording holds {rec['recording_holds']}; {rec['steps_over_tolerance']} of "
+                      f"{rec['steps']} steps over the replay tolerance, worst printing step {rec['worst_step']}")
+    if s["candidates"]:
+        table = Table(title=f"held-out residual: nominal {nom['residual']:.3g}, floor threshold {nom['floor_threshold']:.3g}")
+        for col in ("model", "fitted (95%)", "held-out", "improvement", "beats chance", "reaches floor"):
+            table.add_column(col)
+        for c in s["candidates"]:
+            params = ", ".join(f"{k} {v:.3g} ± {c['ci'][k]:.2g}" for k, v in c["params"].items())
+            table.add_row(c["label"], params, f"{c['heldout']:.3g}", f"{100 * c['improvement']:.0f}%",
+                          "yes" if c["beats_chance"] else "no", "yes" if c["reaches_floor"] else "no")
+        console.print(table)
+    console.print(f"[bold]{verdict_text(out)}[/bold]")
+    if s["verdict"] == "named":
+        for name in s["named"]:
+            from diwbench.mismatch.library import LIBRARY
+
+            console.print(f"  {name}: {LIBRARY[name].physics}")
+    console.print(f"{s['replays']} replays, {s['wall_s']:.0f} s" + (f"; report: {s['report']}" if args.report else ""))
     return 0

@@ -1,4 +1,5 @@
-"""The replay's figure: where a recorded print and its simulation differ, step by step."""
+"""The replay's figure: where a recorded print and its simulation differ, step by step (the mismatch
+tool's figures: `diwbench.mismatch.plots`)."""
 
 from __future__ import annotations
 
@@ -53,40 +54,6 @@ def plot_replay(log: PrintLog, rep: dict[str, Any], path: str, title: str = "") 
             axi.set_xticks([])
             axi.set_yticks([])
             fig.colorbar(im, ax=axi, fraction=0.046)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def plot_mismatch(out: dict[str, Any], path: str, title: str = "") -> None:
-    """Left: the residual per step, nominal flow and each fitted model (the named one bold).
-    Right: each model's flow factor per step, and the recorded one where the log knows it."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    steps = np.arange(out["steps"])
-    colors = {"flow_gain": "tab:blue", "pressure_lag": "tab:orange", "flow_drift": "tab:green"}
-    fig, (ax, axf) = plt.subplots(1, 2, figsize=(13, 4.6))
-    ax.plot(steps, out["located"]["per_step"], color="k", lw=1.4, label=f"nominal flow ({out['located']['residual']:.4f})")
-    for name, m in out["models"].items():
-        ax.plot(steps, m["per_step"], color=colors.get(name), lw=2.2 if name == out["best"] else 0.9,
-                label=f"{name} ({m['residual']:.4f}, {100 * m['improvement']:.0f}% less)")
-        axf.plot(steps, m["flow_factor"], color=colors.get(name), lw=2.2 if name == out["best"] else 0.9, label=name)
-    if out.get("recorded_flow") is not None:
-        axf.plot(steps, out["recorded_flow"], color="k", ls="--", lw=1.2, label="recorded (the truth of a simulated log)")
-    ax.set_xlabel("control step")
-    ax.set_ylabel("residual: blurred views' mean |difference|")
-    ax.set_title("recording against replay, per step")
-    ax.legend(fontsize=8)
-    axf.axhline(1.0, color="0.7", lw=0.8)
-    axf.set_xlabel("control step")
-    axf.set_ylabel("flow factor (x nominal)")
-    axf.set_title(f"fitted flow; named: {out['best'] or 'none (not the flow)'}")
-    axf.legend(fontsize=8)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
