@@ -10,4 +10,5 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "slice": ("diwbench.bench.slice", "slicing time per slice"),
     "env": ("diwbench.bench.env", "control steps/s of a task's environment (observations, rewards, resets)"),
     "policy": ("diwbench.bench.policy", "latency (p50/p99 ms) of a trained PPO policy on one observation"),
+    "mismatch": ("diwbench.bench.mismatch", "the mismatch tool tested blind: confusion table, parameter errors, wall times"),
 }
