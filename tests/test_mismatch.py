@@ -130,3 +130,22 @@ def test_pressure_build_up_is_located_named_and_fitted_by_the_cli(tmp_path):
     base, overrides = read_task(str(task))
     assert base == "Infill-Tiny-v0" and overrides["effects"]["pressure_lag_s"] == pytest.approx(tau, rel=1e-4)
     assert diwbench.make(base, **overrides).effect_values == overrides["effects"]
+
+
+@pytest.mark.slow
+def test_a_set_of_prints_is_fitted_together(tmp_path):
+    """Two prints of one day (Outline-Tiny-v0 slices 0 and 1, the flow 25% over nominal) fitted
+    as one set: one flow gain for both, each print's steps held out in its own windows."""
+    from diwbench.mismatch import explain_mismatch
+    from diwbench.mismatch.known import write_known_log
+
+    logs = []
+    for i in (0, 1):
+        write_known_log("Outline-Tiny-v0", {"flow_gain": 1.25}, str(tmp_path / f"p{i}.mcap"), slice_index=i)
+        logs.append(read_print_log(tmp_path / f"p{i}.mcap"))
+    out = explain_mismatch(logs, effects=["flow_gain", "pressure_lag", "camera_gain"])
+    assert out["slices"] == [0, 1] and len(out["located"]["recordings"]) == 2
+    assert out["verdict"] == "named" and out["named"] == ["flow_gain"]
+    assert abs(out["model"]["params"]["flow_gain"] - 1.25) <= max(0.15 * 0.25, out["model"]["ci"]["flow_gain"])
+    rows = out["_ctx"]["rows"]
+    assert set(rows.rec) == {0, 1} and all(set(rows.fold[rows.rec == i]) == {0, 1} for i in (0, 1))

@@ -107,8 +107,10 @@ def test_the_choice_rule():
     assert choose.qualify(_cand("f", 0.095, 0.9, floor=0.01), r0, sd, floor)["reaches_floor"]  # never below the nominal's
     # a pair must beat the best single model too
     assert not choose.qualify(_cand("a + b", 0.079, 0.9, 2), r0, sd, floor, best_single=0.08)["beats_chance"]
+    assert not choose.qualify(_cand("a + b", 0.3, 0.9, 2), r0, sd, floor, best_single=0.35)["beats_chance"]  # < 20%
+    assert choose.qualify(_cand("a + b", 0.25, 0.9, 2), r0, sd, floor, best_single=0.35)["beats_chance"]
     assert choose.nothing_to_explain(0.09, 0.05, 2.0) and not choose.nothing_to_explain(0.11, 0.05, 2.0)
-    assert choose.floor_factor_for(["simulation"]) == 2.0 and choose.floor_factor_for(["simulation", "printer"]) == 25.0
+    assert choose.floor_factor_for(["simulation"]) == 2.0 and choose.floor_factor_for(["simulation", "printer"]) == choose.FLOOR_FACTOR["printer"] > 2.0
 
 
 def test_signatures_and_the_bed_map():

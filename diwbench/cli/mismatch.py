@@ -15,7 +15,7 @@ from diwbench.jsonio import add_json_argument, emit_json
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from diwbench.mismatch import choose
-    from diwbench.mismatch.explain import CHANCE, PAIRS
+    from diwbench.mismatch.explain import CHANCE, PAIRS, PRUNE
     from diwbench.mismatch.fit import ITERATIONS, WINDOW
     from diwbench.mismatch.library import LIBRARY
 
@@ -23,7 +23,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--effects", default=None, metavar="A,B,...",
                         help=f"the library's effects to try (default: all of {','.join(LIBRARY)})")
     parser.add_argument("--pairs", type=int, default=PAIRS,
-                        help=f"pair up this many of the best single effects where none reaches its floor (default {PAIRS}; 0: no pairs)")
+                        help=f"where no single effect reaches its floor, pair the best one with this many others "
+                             f"(default {PAIRS}; 0: no pairs)")
+    parser.add_argument("--prune", type=float, default=PRUNE,
+                        help=f"fit further only the physics effects whose first step explains at least this share of "
+                             f"the best one's (default {PRUNE}; higher: faster)")
     parser.add_argument("--iterations", type=int, default=ITERATIONS,
                         help=f"Gauss-Newton rounds of each physics fit after its first step (default {ITERATIONS})")
     parser.add_argument("--window", type=int, default=WINDOW,
@@ -65,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
 
             out = explain_mismatch(logs, effects=effects, pairs=args.pairs, iterations=args.iterations,
                                    window=args.window, chance=args.chance, floor_factor=args.floor_factor,
+                                   prune=args.prune,
                                    batch=args.batch, on_progress=progress)
     except ValueError as err:  # PrintLogError, or a bad option
         console.print(f"[red]diwbench mismatch: {err}[/red]")

@@ -9,7 +9,8 @@ from one draw to the next (sd). A model of held-out residual R (every step held 
 `diwbench.mismatch.fit`) against the nominal's R0:
 
 - beats chance: R0 - R > Z_CHANCE sd and R0 - R > MIN_IMPROVEMENT R0 (a pair: below the best
-  single model by Z_CHANCE sd as well);
+  single model by Z_CHANCE sd and by PAIR_IMPROVEMENT of its residual as well: a second effect
+  must explain a good share of what the first leaves, not just some of the model error);
 - reaches the floor: R <= f max(F, F_m), F_m the floor measured at the model's own fitted
   values (more material, more chance), f the floor factor of the recordings' source (FLOOR_FACTOR): 2 for
   logs the simulator made, whose physics it can match exactly; for a printer's, an allowance
@@ -41,6 +42,7 @@ FLOOR_FACTOR = {"simulation": 2.0, "printer": 30.0}
 """The floor factor by the logs' source (metadata "source")."""
 Z_CHANCE = 3.0
 MIN_IMPROVEMENT = 0.10
+PAIR_IMPROVEMENT = 0.20
 TIE_Z = 2.0
 SIMILARITY_TIE = 0.05
 
@@ -65,7 +67,7 @@ def qualify(cand: dict[str, Any], r0: float, sd: float, floor: float, best_singl
     gain = r0 - r
     beats = gain > Z_CHANCE * sd and gain > MIN_IMPROVEMENT * r0
     if best_single is not None:
-        beats = beats and best_single - r > Z_CHANCE * sd
+        beats = beats and best_single - r > Z_CHANCE * sd and r < (1.0 - PAIR_IMPROVEMENT) * best_single
     f = max(cand.get("floor") or 0.0, floor)
     cand["beats_chance"] = bool(beats)
     cand["reaches_floor"] = bool(r <= floor_factor * f)
@@ -82,5 +84,5 @@ def pick(cands: list[dict[str, Any]], sd: float) -> dict[str, Any] | None:
     ties = [c for c in ok if c["heldout"] - best <= TIE_Z * sd]
     top = max(c["signature_similarity"] for c in ties)
     close = [c for c in ties if top - c["signature_similarity"] <= SIMILARITY_TIE]
-    order = list(LIBRARY)
-    return min(close, key=lambda c: (len(c["names"]), c["n_params"], sorted(order.index(n) for n in c["names"])))
+    order = {n: i for i, n in enumerate(LIBRARY)}
+    return min(close, key=lambda c: (len(c["names"]), c["n_params"], sorted(order.get(n, len(order)) for n in c["names"])))

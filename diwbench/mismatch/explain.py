@@ -107,7 +107,8 @@ def explain_mismatch(logs, *, env=None, effects=None, pairs: int = PAIRS, iterat
                     "material_difference": float(np.mean([b.material.mean() for b in base]))},
         "settings": {"window": window, "iterations": iterations, "chance": chance, "pairs": pairs, "prune": prune,
                      "floor_factor": floor_factor, "z_chance": choose_lib.Z_CHANCE,
-                     "min_improvement": choose_lib.MIN_IMPROVEMENT, "tie_z": choose_lib.TIE_Z},
+                     "min_improvement": choose_lib.MIN_IMPROVEMENT, "pair_improvement": choose_lib.PAIR_IMPROVEMENT,
+                     "tie_z": choose_lib.TIE_Z},
         "candidates": [], "screened_out": {}, "verdict": "none", "named": [], "model": None,
     }
     ctx = {"env": env, "recs": recs, "rows": rows, "r0": r0, "R0": R0, "floor": floor, "sd": sd, "chance_e": chance_e,
@@ -324,7 +325,8 @@ class _Relabel(Model):
 def _model_summary(c) -> dict[str, Any]:
     return {k: c[k] for k in ("label", "names", "params", "ci", "fold_params", "heldout", "train", "improvement",
                               "signature_similarity", "kind") if k in c} | {
-        "floor": c.get("floor"), "physics": {nm: LIBRARY[nm].physics for nm in c["names"]},
+        "floor": c.get("floor"), "floor_threshold": c.get("floor_threshold"),
+        "physics": {nm: LIBRARY[nm].physics for nm in c["names"]},
         "measurement_only": all(LIBRARY[nm].kind == "measurement" for nm in c["names"]),
         "task_effects": dict(c["params"])}
 

@@ -57,6 +57,7 @@ def plot_located(result: dict[str, Any], path: str, title: str = "") -> None:
     axs.axvline(0, color="k", lw=0.6)
     for z in (-3, 3):
         axs.axvline(z, color="0.6", ls=":", lw=0.8)
+    axs.set_xscale("symlog", linthresh=3.0)
     axs.invert_yaxis()
     axs.tick_params(axis="y", labelsize=7)
     axs.set_xlabel("z (class mean / chance spread)")

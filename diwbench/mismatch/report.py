@@ -39,7 +39,7 @@ def verdict_text(result: dict[str, Any]) -> str:
         kinds = {LIBRARY[n].kind for n in m["names"]}
         note = " (a measurement effect: the camera, not ink physics)" if kinds == {"measurement"} else ""
         return (f"{m['label']}{note}: {_params(m['params'], m['ci'])}; held-out residual {nom['residual']:.3g} -> "
-                f"{m['heldout']:.3g} (floor {_fmt(m.get('floor'))})")
+                f"{m['heldout']:.3g} (floor threshold {_fmt(m.get('floor_threshold'))})")
     u = result["unexplained"]
     where = ", ".join(f"({r['x_mm']:.2f}, {r['y_mm']:.2f}) mm" for r in u["where"][:3])
     return (f"unexplained: no model of the library brings the held-out residual to its floor (best: "
@@ -76,7 +76,7 @@ def report_markdown(result: dict[str, Any], figures: dict[str, str]) -> str:
               f"Nominal residual {nom['residual']:.3g}; the replays' chance: floor {nom['floor']:.3g}, spread "
               f"{nom['chance_sd']:.3g}; a model must beat the nominal by {result['settings']['z_chance']:g} spreads and "
               f"{100 * result['settings']['min_improvement']:.0f}%, and reach {result['settings']['floor_factor']:g} "
-              f"times its own floor. Residuals are on held-out steps (windows of {result['settings']['window']} steps, "
+              f"times the floor (its own, where that is larger). Residuals are on held-out steps (windows of {result['settings']['window']} steps, "
               "each half fitted on the other).", "",
               "| model | kind | fitted (95%) | held-out | training | improvement | floor | signature | beats chance | reaches floor |",
               "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
