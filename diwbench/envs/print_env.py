@@ -416,15 +416,29 @@ class PrintEnv(Env):
         return jnp.array([speed_action(self.planned_speed_mm_s), 0.0], jnp.float32)
 
     def _observation(self, ps: PrintState, route, deposit, T):
-        heading = route_lib.heading_at(route, ps.s)
+        return self._observe(route, deposit, ps.s, ps.sim.nozzle_pos[:2], ps.recent_actions)
+
+    def observe(self, deposit, slice_index, s, nozzle_xy, recent_actions) -> dict[str, jax.Array]:
+        """The observation the env gives of `deposit` (R, R) heights in mm (the bed image, as
+        `Simulator.deposit`) while printing slice `slice_index` at arc length `s` (mm) along its
+        route, the nozzle at `nozzle_xy` (2,) mm, after the actions `recent_actions` (K, 2),
+        newest first (K = action_history). The env's own step builds its observation with this
+        function; a printer's camera (`diwbench.camera.observe`) builds its policy's input with
+        it too, from a deposit estimated from a frame. Pure; jit/vmap-able."""
+        route = route_lib.take(self.routes, jnp.asarray(slice_index, jnp.int32))
+        return self._observe(route, jnp.asarray(deposit, jnp.float32), jnp.asarray(s, jnp.float32),
+                             jnp.asarray(nozzle_xy, jnp.float32), jnp.asarray(recent_actions, jnp.float32))
+
+    def _observe(self, route, deposit, s, nozzle_xy, recent_actions):
+        heading = route_lib.heading_at(route, s)
         threshold = self.coverage_threshold_mm if self.deposit_view == "coverage" else None
         obs = pixels_observation(
-            deposit, T, route.path.astype(jnp.float32), ps.sim.nozzle_pos[:2],
+            deposit, self._target(route), route.path.astype(jnp.float32), nozzle_xy,
             heading, bed_size_mm=self.sim.config.bed_size_mm, height_threshold_mm=threshold,
-            height_scale_mm=self.height_scale_mm, state=ps.recent_actions.reshape(-1) if self.observe_action else None,
+            height_scale_mm=self.height_scale_mm, state=recent_actions.reshape(-1) if self.observe_action else None,
         )
         if self.observe_bead:
-            bead = self._bead_profile(obs[PIXELS_KEY][..., 0], route, ps.s, ps.sim.nozzle_pos[:2], heading)
+            bead = self._bead_profile(obs[PIXELS_KEY][..., 0], route, s, nozzle_xy, heading)
             obs[STATE_KEY] = jnp.concatenate([obs[STATE_KEY], bead]) if STATE_KEY in obs else bead
         return obs
 

@@ -94,14 +94,16 @@ class PrinterDriver:
 
     @classmethod
     def open(cls, port: str, baud: int = 115200, *, boot_wait_s: float = 3.0, **kwargs) -> "PrinterDriver":
-        """The printer on `port` (a device such as /dev/ttyUSB0, any pyserial URL, or
-        "fake://[?options]" for `diwbench.printer.fake.FakeMarlin`), connected (`connect`).
+        """The printer on `port` (a device such as /dev/ttyUSB0, any pyserial URL,
+        "fake://[?options]" for `diwbench.printer.fake.FakeMarlin`, or "sim://?task=..." for the
+        virtual printer, `diwbench.printer.simulated.SimulatedPrinter`), connected (`connect`).
         PrinterError naming the port if it cannot be opened or does not answer."""
-        if port.startswith("fake://"):
+        if port.startswith(("fake://", "sim://")):
             from diwbench.printer.fake import FakeMarlin
+            from diwbench.printer.simulated import SimulatedPrinter
 
             try:
-                transport = FakeMarlin.from_url(port)
+                transport = (FakeMarlin if port.startswith("fake://") else SimulatedPrinter).from_url(port)
             except ValueError as err:
                 raise PrinterError(f"cannot open the printer's port {port!r}: {err}") from None
         else:

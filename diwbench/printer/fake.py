@@ -237,11 +237,20 @@ class FakeMarlin:
             if kind == "dispense":
                 self.dispensing = value
             else:
-                self.moves.append(FakeMove(*value, self.dispensing))
+                move = FakeMove(*value, self.dispensing)
+                self.moves.append(move)
+                following = self.planner[0] if self.planner else None
+                self._executed(move, FakeMove(*following[1], self.dispensing) if following and following[0] == "move"
+                               else None)
         if keep == 0:
             while self.planner:  # switches planned after the last move
                 _, value = self.planner.popleft()
                 self.dispensing = value
+
+    def _executed(self, move: FakeMove, following: FakeMove | None) -> None:
+        """A queued move has just been executed; `following`: the move queued right after it,
+        if one is (None: the planner runs dry, or a dispenser switch comes first, so the nozzle
+        stops at the move's end). Nothing here: a plant (`diwbench.printer.simulated`) acts on it."""
 
     def _execute(self, command: str) -> None:
         command = command.split(";")[0].strip()

@@ -5,6 +5,7 @@ host program can open it as a printer: the driver through pyserial, Printrun, Oc
         driver = PrinterDriver.open(port.path)          # e.g. /dev/pts/7
 
     python -m diwbench.printer.virtual_port "fake://?boot_s=2"   # serve the stand-in; prints the path
+    python -m diwbench.printer.virtual_port "sim://?task=Outline-Tiny-v0"   # the virtual printer
 
 `firmware` is anything with pyserial's write(bytes) -> int / readline() -> bytes, as
 `diwbench.printer.fake.FakeMarlin` (and OctoPrint's virtual printer) have. What the host
@@ -120,15 +121,17 @@ class VirtualPort:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Serve the stand-in firmware (a fake:// URL, default "fake://") until Ctrl-C."""
+    """Serve the stand-in firmware (a fake:// URL, default "fake://") or the virtual printer (a
+    sim://?task=... URL) until Ctrl-C."""
     import sys
 
     from diwbench.printer.fake import FakeMarlin
+    from diwbench.printer.simulated import SimulatedPrinter
 
     args = list(sys.argv[1:] if argv is None else argv)
     url = args[0] if args else "fake://"
     try:
-        firmware = FakeMarlin.from_url(url)
+        firmware = (SimulatedPrinter if url.startswith("sim://") else FakeMarlin).from_url(url)
     except ValueError as err:
         print(f"diwbench.printer.virtual_port: {err}", file=sys.stderr)
         return 2

@@ -1,0 +1,328 @@
+"""The virtual camera: a camera looking at a simulated bed as a real one looks at a printer's,
+off-axis with perspective, uneven light, shading, lens blur, distortion and sensor noise.
+
+    cam = VirtualCamera(ProjectionRenderer(VirtualCameraSettings(), bed_size_mm=6.0), heights=plant.deposit_mm)
+    cam.show(board)          # a calibration board laid on the bed (diwbench.camera.board)
+    frame = cam.read()       # Frame: (480, 640, 3) uint8 BGR of the bed as it is now
+    cam.hide()
+
+Renderers share one interface, `render(height_mm, pattern) -> (H, W, 3) uint8 BGR`:
+
+- `ProjectionRenderer` (here, needs only OpenCV): the bed is drawn as a texture (the plate's
+  albedo with a faint grain, or a board's sheet where one is shown; the ink over it as a
+  translucent layer that passes exp(-a h) of the light per colour channel, a of `ink_absorption_per_mm`;
+  Lambert shading from the heightfield's normals under a light from one side; a light that
+  falls off across the bed), projected by the homography of a pinhole camera placed
+  off-axis above the bed (`cv2.warpPerspective`, twice supersampled), then blurred (the lens's
+  depth of field), distorted radially (k1, k2), vignetted and given sensor noise. The ink's
+  height moves no pixel (the parallax of a 0.2 mm bead seen from 60 mm is under 0.01 mm at
+  these tilts), so the camera-to-bed mapping stays a homography, as on a real printer.
+- A renderer on MuJoCo's own `mujoco.Renderer` (the heightfield as an hfield geom under the
+  scene's lights) would take the same place where an OpenGL backend exists (MUJOCO_GL=egl or
+  osmesa); it is not part of the project yet, as the machines it is tested on have none.
+
+The camera's intrinsics (`intrinsics()`) are known exactly, so a test can calibrate it with or
+without them. Faults for tests, as options of a `virtual://` camera URL: `freeze_after=N` (from
+frame N on the same old frame comes back, with its old capture time: a stalled camera),
+`lost_after=N` (from read N on, CameraError: an unplugged one), `noise`, `blur_px`, `seed`.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import urllib.parse
+from dataclasses import dataclass, fields, replace
+from typing import Callable, Protocol
+
+import numpy as np
+
+from diwbench.camera.source import CameraError, Frame
+
+
+@dataclass(frozen=True)
+class VirtualCameraSettings:
+    """Units mm, degrees, pixels. The camera sits `distance_mm` from the point `look_at_mm`
+    (default: the bed's centre), `tilt_deg` from straight above, on the side `azimuth_deg`
+    (0: +x), turned `roll_deg` about its axis; `fov_deg` its horizontal field of view (None:
+    the bed's side x `view_margin` fills the image's width). k1, k2: radial distortion
+    (OpenCV's model). blur_px: the lens blur's Gaussian sigma, noise: the sensor's in grey
+    levels. light: azimuth and elevation of the light (deg), `ambient` its share that comes
+    from everywhere, `falloff` how much darker the bed's far side is, `vignette` the image
+    corners' loss. Colours are B, G, R in [0, 1]."""
+
+    width: int = 640
+    height: int = 480
+    distance_mm: float = 60.0
+    tilt_deg: float = 25.0
+    azimuth_deg: float = 210.0
+    roll_deg: float = 4.0
+    fov_deg: float | None = None
+    view_margin: float = 1.35
+    look_at_mm: tuple[float, float] | None = None
+    k1: float = -0.05
+    k2: float = 0.0
+    blur_px: float = 0.8
+    noise: float = 1.5
+    light_azimuth_deg: float = 135.0
+    light_elevation_deg: float = 45.0
+    ambient: float = 0.35
+    falloff: float = 0.15
+    vignette: float = 0.25
+    bed_bgr: tuple[float, float, float] = (0.80, 0.80, 0.78)
+    grain: float = 0.02
+    ink_absorption_per_mm: tuple[float, float, float] = (2.0, 7.0, 10.0)
+    sheet_white: float = 0.92
+    sheet_black: float = 0.06
+    exposure: float = 255.0
+    supersample: int = 2
+    seed: int = 0
+
+    def __post_init__(self):
+        for key in ("width", "height", "supersample"):
+            v = getattr(self, key)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"virtual camera {key} must be a whole number >= 1, got {v!r}")
+        if not 0 <= self.tilt_deg < 80:
+            raise ValueError(f"virtual camera tilt_deg must be in [0, 80) (degrees from straight above), got "
+                             f"{self.tilt_deg!r}")
+        if not self.distance_mm > 0:
+            raise ValueError(f"virtual camera distance_mm must be > 0, got {self.distance_mm!r}")
+        for key in ("blur_px", "noise", "grain", "falloff", "vignette"):
+            if not getattr(self, key) >= 0:
+                raise ValueError(f"virtual camera {key} must be >= 0, got {getattr(self, key)!r}")
+
+
+class BedRenderer(Protocol):
+    """What a virtual camera draws with: the frame (H, W, 3) uint8 BGR of a bed with deposit
+    heights `height_mm` (R, R) mm (bed image layout), and a sheet laid on it (`pattern`: the
+    texture a `VirtualCamera.show` made, or None)."""
+
+    def render(self, height_mm: np.ndarray, pattern: "Pattern | None" = None) -> np.ndarray: ...
+
+    def intrinsics(self) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+@dataclass(frozen=True)
+class Pattern:
+    """A sheet laid on the bed, as the renderer's texture: grey (T, T) in [0, 1] and where the
+    sheet is, mask (T, T) bool."""
+
+    grey: np.ndarray
+    mask: np.ndarray
+
+
+class ProjectionRenderer:
+    """The OpenCV projection of the shaded heightfield (module docstring)."""
+
+    def __init__(self, settings: VirtualCameraSettings, *, bed_size_mm: float):
+        import cv2
+
+        self.s = settings
+        self.bed_size_mm = float(bed_size_mm)
+        s = settings
+        look = np.asarray(s.look_at_mm if s.look_at_mm is not None else (0.5 * bed_size_mm,) * 2, np.float64)
+        tilt, az, roll = (math.radians(v) for v in (s.tilt_deg, s.azimuth_deg, s.roll_deg))
+        target = np.array([look[0], look[1], 0.0])
+        self.position_mm = target + s.distance_mm * np.array([math.sin(tilt) * math.cos(az),
+                                                              math.sin(tilt) * math.sin(az), math.cos(tilt)])
+        z = target - self.position_mm
+        z /= np.linalg.norm(z)
+        x = np.cross([0.0, -1.0, 0.0], z)
+        if np.linalg.norm(x) < 1e-9:
+            x = np.array([1.0, 0.0, 0.0])
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)
+        c, si = math.cos(roll), math.sin(roll)
+        x, y = c * x + si * y, -si * x + c * y
+        self.R = np.stack([x, y, z])  # world -> camera rows
+        fov = math.radians(s.fov_deg) if s.fov_deg else 2 * math.atan(0.5 * s.view_margin * bed_size_mm / s.distance_mm)
+        f = 0.5 * s.width / math.tan(0.5 * fov)
+        self.K = np.array([[f, 0, 0.5 * (s.width - 1)], [0, f, 0.5 * (s.height - 1)], [0, 0, 1]], np.float64)
+        self.dist = np.array([s.k1, s.k2, 0.0, 0.0, 0.0], np.float64)
+        self.bed_to_image = self.K @ np.column_stack([self.R[:, 0], self.R[:, 1], -self.R @ self.position_mm])
+        self.bed_to_image /= self.bed_to_image[2, 2]
+        # the texture: the part of the plate in view (the image's corners on the bed, and the
+        # bed itself), fine enough for the supersampled image
+        ss = s.supersample
+        corners = cv2.perspectiveTransform(
+            np.array([[[-0.5, -0.5]], [[s.width - 0.5, -0.5]], [[-0.5, s.height - 0.5]], [[s.width - 0.5, s.height - 0.5]]]),
+            np.linalg.inv(self.bed_to_image)).reshape(-1, 2)
+        lo = np.minimum(corners.min(axis=0), 0.0) - 0.2
+        hi = np.maximum(corners.max(axis=0), bed_size_mm) + 0.2
+        self.tex_ppm = max(8.0, 1.2 * ss * f / s.distance_mm)
+        self.tex_origin_mm = lo
+        self.tex_shape = (int(math.ceil((hi[1] - lo[1]) * self.tex_ppm)), int(math.ceil((hi[0] - lo[0]) * self.tex_ppm)))
+        rng = np.random.default_rng(s.seed + 1)
+        grain = cv2.GaussianBlur(rng.standard_normal(self.tex_shape).astype(np.float32), (0, 0), 2.0)
+        grain *= s.grain / max(float(grain.std()), 1e-6)
+        self.albedo = np.clip(np.asarray(s.bed_bgr, np.float32)[None, None, :] * (1 + grain[..., None]), 0, 1)
+        xx = (np.arange(self.tex_shape[1]) + 0.5) / self.tex_ppm + lo[0]
+        yy = (np.arange(self.tex_shape[0]) + 0.5) / self.tex_ppm + lo[1]
+        xx, yy = np.meshgrid(xx, yy)  # bed mm of the texture pixels, [row = y, col = x]
+        la, le = math.radians(s.light_azimuth_deg), math.radians(s.light_elevation_deg)
+        self.light = np.array([math.cos(le) * math.cos(la), math.cos(le) * math.sin(la), math.sin(le)])
+        far = (xx * math.cos(la) + yy * math.sin(la)) / bed_size_mm
+        self.light_field = (1.0 - s.falloff * (0.5 - far)).astype(np.float32)
+        # bed mm -> texture px (OpenCV pixel centres) and the supersampled camera's homography
+        self.bed_to_tex = np.array([[self.tex_ppm, 0, -lo[0] * self.tex_ppm - 0.5],
+                                    [0, self.tex_ppm, -lo[1] * self.tex_ppm - 0.5], [0, 0, 1]])
+        S = np.diag([ss, ss, 1.0])
+        S[0, 2] = S[1, 2] = 0.5 * (ss - 1)
+        self._tex_to_big = S @ self.bed_to_image @ np.linalg.inv(self.bed_to_tex)
+        if np.any(self.dist):
+            grid = np.stack(np.meshgrid(np.arange(s.width, dtype=np.float64), np.arange(s.height, dtype=np.float64)),
+                            axis=-1).reshape(-1, 1, 2)
+            und = cv2.undistortPoints(grid, self.K, self.dist, P=self.K).reshape(s.height, s.width, 2)
+            self._distort_maps = (und[..., 0].astype(np.float32), und[..., 1].astype(np.float32))
+        else:
+            self._distort_maps = None
+        yy_i, xx_i = np.mgrid[0:s.height, 0:s.width]
+        r2 = ((xx_i - self.K[0, 2]) ** 2 + (yy_i - self.K[1, 2]) ** 2) / (self.K[0, 2] ** 2 + self.K[1, 2] ** 2)
+        self._vignette = (1.0 - s.vignette * r2).astype(np.float32)[..., None]
+        self._rng = np.random.default_rng(s.seed)
+
+    def intrinsics(self) -> tuple[np.ndarray, np.ndarray]:
+        """(camera matrix (3, 3), distortion coefficients (5,)), exactly."""
+        return self.K.copy(), self.dist.copy()
+
+    def pattern(self, board, sheet_margin_mm: float | None = None) -> Pattern:
+        """The texture of `board` laid on the bed where it says, on a white sheet
+        `sheet_margin_mm` wide around it (default: half a square)."""
+        import cv2
+
+        margin = 0.5 * board.square_mm if sheet_margin_mm is None else float(sheet_margin_mm)
+        ppm = max(20.0, 2.0 * self.tex_ppm)
+        img = board.image(ppm, margin_mm=margin).astype(np.float32) / 255.0
+        # texture px -> bed mm -> board mm -> board image px (OpenCV pixel centres)
+        r = math.radians(board.rotation_deg)
+        c, s = math.cos(r), math.sin(r)
+        bed_to_board = np.array([[c, s, 0], [s, -c, 0], [0, 0, 1]]) @ np.array(
+            [[1, 0, -board.origin_mm[0]], [0, 1, -board.origin_mm[1]], [0, 0, 1]])
+        board_to_px = np.array([[ppm, 0, margin * ppm - 0.5], [0, ppm, margin * ppm - 0.5], [0, 0, 1]])
+        m = board_to_px @ bed_to_board @ np.linalg.inv(self.bed_to_tex)
+        grey = cv2.warpAffine(img, m[:2], self.tex_shape[::-1], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
+        mask = grey >= 0
+        return Pattern(grey=np.clip(grey, 0, 1), mask=mask)
+
+    def render(self, height_mm: np.ndarray, pattern: Pattern | None = None) -> np.ndarray:
+        import cv2
+
+        s = self.s
+        h = np.asarray(height_mm, np.float32)
+        if h.ndim != 2 or h.shape[0] != h.shape[1]:
+            raise ValueError(f"virtual camera: height_mm must be a square (R, R) bed image, got shape {h.shape}")
+        # the heightfield on the texture (zero off the bed)
+        r = h.shape[0]
+        cell = self.bed_size_mm / r
+        # texture px -> bed mm -> bed cell (OpenCV pixel centres)
+        m = (np.array([[1 / cell, 0, -0.5], [0, 1 / cell, -0.5], [0, 0, 1]]) @ np.linalg.inv(self.bed_to_tex))[:2]
+        hh = cv2.warpAffine(np.maximum(h, 0), m, self.tex_shape[::-1], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                            borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+        albedo = self.albedo
+        if pattern is not None:
+            sheet = (s.sheet_black + (s.sheet_white - s.sheet_black) * pattern.grey)[..., None]
+            albedo = np.where(pattern.mask[..., None], sheet, albedo)
+        # all in float32 (python scalars do not widen numpy's float32 arrays)
+        lx, ly, lz = (float(v) for v in self.light)
+        gy, gx = np.gradient(hh, np.float32(1.0 / self.tex_ppm))
+        lam = (lz - lx * gx - ly * gy) / np.sqrt(gx * gx + gy * gy + np.float32(1.0))
+        shade = s.ambient + ((1 - s.ambient) / lz) * np.maximum(lam, np.float32(0.0))
+        trans = cv2.exp(hh[..., None] * (-np.asarray(s.ink_absorption_per_mm, np.float32))[None, None, :])
+        tex = albedo * trans * (shade * self.light_field)[..., None]
+        big = cv2.warpPerspective(tex.astype(np.float32), self._tex_to_big,
+                                  (s.width * s.supersample, s.height * s.supersample),
+                                  flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(0.05, 0.05, 0.05))
+        img = cv2.resize(big, (s.width, s.height), interpolation=cv2.INTER_AREA) if s.supersample > 1 else big
+        if s.blur_px > 0:
+            img = cv2.GaussianBlur(img, (0, 0), s.blur_px)
+        if self._distort_maps is not None:
+            img = cv2.remap(img, *self._distort_maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                            borderValue=(0.05, 0.05, 0.05))
+        img = img * self._vignette * s.exposure
+        if s.noise > 0:
+            img = img + self._rng.normal(0.0, s.noise, img.shape).astype(np.float32)
+        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+class VirtualCamera:
+    """A camera source (`read() -> Frame`) on a renderer, of the bed whose heights
+    `heights()` returns ((R, R) mm, now). Thread-safe: a control loop and a viewer may read it
+    at once. freeze_after / lost_after: faults (module docstring)."""
+
+    def __init__(self, renderer: BedRenderer, heights: Callable[[], np.ndarray], *,
+                 freeze_after: int | None = None, lost_after: int | None = None,
+                 clock: Callable[[], float] = time.monotonic, name: str = "virtual camera"):
+        self.renderer, self.heights, self.name = renderer, heights, name
+        self.freeze_after, self.lost_after = freeze_after, lost_after
+        self._clock = clock
+        self._pattern: Pattern | None = None
+        self._lock = threading.Lock()
+        self._count = 0
+        self._last: Frame | None = None
+
+    def show(self, board, sheet_margin_mm: float | None = None) -> None:
+        """Lay `board` (a `diwbench.camera.board.Board`) on the bed, in view, until `hide`."""
+        self._pattern = self.renderer.pattern(board, sheet_margin_mm)
+
+    def hide(self) -> None:
+        self._pattern = None
+
+    def intrinsics(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.renderer.intrinsics()
+
+    def read(self) -> Frame:
+        with self._lock:
+            n = self._count
+            self._count += 1
+            if self.lost_after is not None and n >= self.lost_after:
+                raise CameraError(f"{self.name}: lost (the lost_after={self.lost_after} fault)")
+            if self.freeze_after is not None and n >= self.freeze_after and self._last is not None:
+                return self._last
+            image = self.renderer.render(np.asarray(self.heights()), self._pattern)
+            self._last = Frame(image, self._clock(), n)
+            return self._last
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+_CAMERA_OPTIONS = {"freeze_after": int, "lost_after": int}
+
+
+def virtual_camera_from_url(url: str, scene, **settings) -> VirtualCamera:
+    """The virtual camera of a `virtual://?option=value&...` URL looking at `scene` (an object
+    with `deposit_mm()` and `bed_size_mm`, as the virtual printer's plant). Options: the faults
+    freeze_after, lost_after and any `VirtualCameraSettings` field (numbers); ValueError naming
+    an unknown or bad one."""
+    parts = urllib.parse.urlsplit(url if "://" in url else "virtual://")
+    if parts.scheme != "virtual" or parts.netloc or parts.path not in ("", "/"):
+        raise CameraError(f"a virtual camera's URL is virtual://[?option=value&...], got {url!r}")
+    known = {f.name: f for f in fields(VirtualCameraSettings)}
+    faults, cfg = {}, dict(settings)
+    for key, value in urllib.parse.parse_qsl(parts.query, keep_blank_values=True):
+        try:
+            if key in _CAMERA_OPTIONS:
+                faults[key] = _CAMERA_OPTIONS[key](value)
+            elif key in known and key not in ("bed_bgr", "ink_absorption_per_mm", "look_at_mm"):
+                default = getattr(VirtualCameraSettings, key, None)
+                cfg[key] = int(value) if isinstance(default, int) and not isinstance(default, bool) else float(value)
+            else:
+                raise CameraError(f"virtual:// option {key!r} is unknown; known: "
+                                  f"{sorted(set(_CAMERA_OPTIONS) | set(known) - {'bed_bgr', 'ink_absorption_per_mm', 'look_at_mm'})}")
+        except ValueError:
+            raise CameraError(f"virtual:// option {key}={value!r}: not a number") from None
+    try:
+        s = replace(VirtualCameraSettings(), **cfg)
+    except (TypeError, ValueError) as err:
+        raise CameraError(f"virtual camera {url!r}: {err}") from None
+    renderer = ProjectionRenderer(s, bed_size_mm=scene.bed_size_mm)
+    return VirtualCamera(renderer, scene.deposit_mm, name=f"virtual camera {url}", **faults)
