@@ -80,6 +80,16 @@ class Board:
         if self.kind == "charuco":
             self._aruco_dictionary()  # a bad name fails here, naming it
 
+    @classmethod
+    def for_bed(cls, bed_size_mm: float, kind: str = "charuco", squares: int = 5) -> "Board":
+        """A square board of `squares` x `squares` squares spanning 3/4 of a bed `bed_size_mm`
+        wide, centred on it (the default board of `diwbench camera calibrate`)."""
+        sq = round(0.75 * float(bed_size_mm) / squares, 3)
+        side = sq * squares
+        lo = 0.5 * (float(bed_size_mm) - side)
+        return cls(kind=kind, squares=(squares, squares), square_mm=sq, marker_mm=round(0.72 * sq, 3),
+                   origin_mm=(lo, lo + side))
+
     # ---- geometry ---------------------------------------------------------------------------
     @property
     def size_mm(self) -> tuple[float, float]:

@@ -259,7 +259,9 @@ class CameraCalibration:
         model = InkModel(bare=bare, direction=direction.astype(np.float64),
                          patch_height_mm=None if patch_height_mm is None else float(patch_height_mm),
                          noise=noise_c / contrast, patch_contrast=contrast)
-        return replace(self, ink_model=model, notes={k: v for k, v in self.notes.items() if not k.startswith("_")})
+        notes = {k: v for k, v in self.notes.items() if not k.startswith("_")}
+        notes["patch_box_mm"] = list(box)
+        return replace(self, ink_model=model, notes=notes)
 
     # ---- files ------------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:

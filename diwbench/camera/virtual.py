@@ -13,7 +13,8 @@ Renderers share one interface, `render(height_mm, pattern) -> (H, W, 3) uint8 BG
   translucent layer that passes exp(-a h) of the light per colour channel, a of `ink_absorption_per_mm`;
   Lambert shading from the heightfield's normals under a light from one side; a light that
   falls off across the bed), projected by the homography of a pinhole camera placed
-  off-axis above the bed (`cv2.warpPerspective`, twice supersampled), then blurred (the lens's
+  off-axis above the bed (`cv2.warpPerspective`, `supersample` times finer, then
+  averaged down), then blurred (the lens's
   depth of field), distorted radially (k1, k2), vignetted and given sensor noise. The ink's
   height moves no pixel (the parallax of a 0.2 mm bead seen from 60 mm is under 0.01 mm at
   these tilts), so the camera-to-bed mapping stays a homography, as on a real printer.
@@ -76,7 +77,7 @@ class VirtualCameraSettings:
     sheet_white: float = 0.92
     sheet_black: float = 0.06
     exposure: float = 255.0
-    supersample: int = 2
+    supersample: int = 1
     seed: int = 0
 
     def __post_init__(self):
@@ -281,8 +282,10 @@ class VirtualCamera:
                 raise CameraError(f"{self.name}: lost (the lost_after={self.lost_after} fault)")
             if self.freeze_after is not None and n >= self.freeze_after and self._last is not None:
                 return self._last
-            image = self.renderer.render(np.asarray(self.heights()), self._pattern)
-            self._last = Frame(image, self._clock(), n)
+            heights = np.asarray(self.heights())
+            t = self._clock()  # the exposure: the bed as it is now (the render is the sensor's readout)
+            image = self.renderer.render(heights, self._pattern)
+            self._last = Frame(image, t, n)
             return self._last
 
     def close(self) -> None:
@@ -326,3 +329,62 @@ def virtual_camera_from_url(url: str, scene, **settings) -> VirtualCamera:
         raise CameraError(f"virtual camera {url!r}: {err}") from None
     renderer = ProjectionRenderer(s, bed_size_mm=scene.bed_size_mm)
     return VirtualCamera(renderer, scene.deposit_mm, name=f"virtual camera {url}", **faults)
+
+
+class StaticBed:
+    """A bed without a simulator behind it, for a virtual camera to look at: heights (R, R) mm
+    that stay as they are set (`place_patch`, `clear`); the plant interface of the virtual
+    printer's `SimPlant` that calibration needs."""
+
+    def __init__(self, bed_size_mm: float, bed_cells: int):
+        self.bed_size_mm, self.bed_cells = float(bed_size_mm), int(bed_cells)
+        self.heights = np.zeros((self.bed_cells, self.bed_cells), np.float32)
+
+    def deposit_mm(self) -> np.ndarray:
+        return self.heights
+
+    def place_patch(self, box_mm, height_mm: float) -> None:
+        x0, y0, x1, y1 = (float(v) for v in box_mm)
+        c = (np.arange(self.bed_cells) + 0.5) * self.bed_size_mm / self.bed_cells
+        mask = ((c[:, None] >= y0) & (c[:, None] <= y1)) & ((c[None, :] >= x0) & (c[None, :] <= x1))
+        self.heights = np.where(mask, np.maximum(self.heights, float(height_mm)), self.heights).astype(np.float32)
+
+    def clear(self) -> None:
+        self.heights = np.zeros_like(self.heights)
+
+
+def default_patch_box(bed_size_mm: float) -> tuple[float, float, float, float]:
+    """The calibration patch's box on a bed `bed_size_mm` wide: its middle half, mm."""
+    q = 0.25 * float(bed_size_mm)
+    return (q, q, 3 * q, 3 * q)
+
+
+def calibrate_virtual(camera: VirtualCamera, plant, *, board=None, patch_box_mm=None, patch_height_mm: float = 0.2,
+                      use_intrinsics: bool = True):
+    """Calibrate a virtual camera from its own frames, as on a printer: a board laid on the
+    empty bed (the homography), a frame of the bare bed, and one with a patch of ink
+    `patch_height_mm` thick placed in `patch_box_mm` (the plant's `place_patch`, wiped off
+    after). The plant's deposit must be empty. Returns (calibration, {"board", "bare", "patch"}
+    frames)."""
+    from diwbench.camera.board import Board
+    from diwbench.camera.calibration import fit_camera
+
+    if float(np.max(plant.deposit_mm())) > 0:
+        raise ValueError("calibrate the virtual camera on an empty bed (the plant holds ink)")
+    board = board or Board.for_bed(plant.bed_size_mm)
+    box = patch_box_mm or default_patch_box(plant.bed_size_mm)
+    camera.show(board)
+    try:
+        board_frame = camera.read().image
+    finally:
+        camera.hide()
+    cal = fit_camera(board_frame, board, bed_size_mm=plant.bed_size_mm, bed_cells=plant.bed_cells,
+                     intrinsics=camera.intrinsics() if use_intrinsics else None)
+    bare = camera.read().image
+    plant.place_patch(box, patch_height_mm)
+    try:
+        patch = camera.read().image
+    finally:
+        plant.clear()
+    cal = cal.with_ink(bare, patch, box, patch_height_mm=patch_height_mm)
+    return cal, {"board": board_frame, "bare": bare, "patch": patch}

@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "noise-fit": ("diwbench.cli.noise_fit", "fit the flow-noise model to measured bead widths (to a file of yours)"),
     "noise-amplitude": ("diwbench.cli.noise_amplitude", "the flow-noise amplitude at which the simulated bead width varies as measured"),
     "print": ("diwbench.cli.print_cmd", "print a task's slice on a printer over its serial port (or fake://) and log it"),
+    "camera": ("diwbench.cli.camera", "calibrate the camera above the bed (board, ink), check a calibration, show a frame"),
     "log": ("diwbench.cli.log", "show what a print log (MCAP) holds, also one cut short"),
     "replay": ("diwbench.cli.replay", "replay a print log's commands in the simulator and show where they differ"),
     "mismatch": ("diwbench.cli.mismatch", "locate where a print log and the simulator differ, and fit the physics left out"),

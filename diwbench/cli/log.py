@@ -81,7 +81,9 @@ def run(args: argparse.Namespace) -> int:
                   f"{info['steps']} steps, {info['duration_s']:.1f} s of print time"
                   + (f", mean speed {info['mean_speed_mm_s']:.3f} mm/s" if info["mean_speed_mm_s"] is not None else ""))
     extras = [f"{info['gcode_lines']} G-code line(s)" if info["gcode_lines"] else "",
-              f"{info['heightfields']} heightfield(s)" if info["heightfields"] else ""]
+              f"{info['heightfields']} heightfield(s)" if info["heightfields"] else "",
+              f"{info['camera_frames']} camera frame(s)" if info["camera_frames"] else "",
+              f"{info['control_steps']} closed-loop step record(s)" if info["control_steps"] else ""]
     if any(extras):
         console.print("also: " + ", ".join(e for e in extras if e))
     if info["summary"]:

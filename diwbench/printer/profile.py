@@ -8,6 +8,8 @@ switches the dispenser, its travel speeds. `diwbench print --profile FILE` reads
     dispense_off = "M42 P4 S0"
     machine_min_mm = [0.0, 0.0, 0.0]    # the machine's travel: nothing outside is ever sent
     machine_max_mm = [220.0, 220.0, 250.0]
+    camera = "0"                        # the camera above the bed (diwbench.camera.source.open_camera)
+    camera_calibration = "camera.json"  # its calibration (`diwbench camera calibrate`), beside this file
 """
 
 from __future__ import annotations
@@ -30,7 +32,10 @@ class PrinterProfile:
     queued moves (a planned output, such as Marlin's fan M106 / M107); false (M42, which
     switches at once): each switch waits for the moves first (M400). start_gcode / end_gcode:
     sent before and after a print. boot_wait_s: how long the board may take to boot when its
-    port opens (many reset then); reply_timeout_s, max_resends: when the driver gives up."""
+    port opens (many reset then); reply_timeout_s, max_resends: when the driver gives up.
+    camera: the camera source (`diwbench.camera.source.open_camera`; "" none); camera_calibration:
+    its calibration file (`diwbench camera calibrate`; a relative path is taken from the
+    profile's folder)."""
 
     port: str = "fake://"
     baud: int = 115200
@@ -49,6 +54,8 @@ class PrinterProfile:
     reply_timeout_s: float = 10.0
     max_resends: int = 5
     boot_wait_s: float = 3.0
+    camera: str = ""
+    camera_calibration: str = ""
     name: str = field(default="default")
 
     def __post_init__(self):
@@ -81,6 +88,9 @@ class PrinterProfile:
         if not isinstance(self.max_resends, int) or isinstance(self.max_resends, bool) or self.max_resends < 0:
             raise ValueError(f"printer profile {self.name}: max_resends must be an integer >= 0, got "
                              f"{self.max_resends!r}")
+        for key in ("camera", "camera_calibration"):
+            if not isinstance(getattr(self, key), str):
+                raise ValueError(f"printer profile {self.name}: {key} must be a string, got {getattr(self, key)!r}")
         for key in ("dispense_on", "dispense_off", "port"):
             if not isinstance(getattr(self, key), str) or not getattr(self, key).strip():
                 raise ValueError(f"printer profile {self.name}: {key} must be a non-empty string")
@@ -129,6 +139,9 @@ def load_profile(path: str | os.PathLike, **overrides) -> PrinterProfile:
     if unknown:
         raise ValueError(f"printer profile {path}: unknown keys {unknown}; known: {sorted(known)}")
     data.setdefault("name", os.path.basename(path))
+    cal = data.get("camera_calibration")
+    if isinstance(cal, str) and cal and not os.path.isabs(cal):
+        data["camera_calibration"] = os.path.join(os.path.dirname(os.path.abspath(path)), cal)
     data.update({k: v for k, v in overrides.items() if v is not None})
     try:
         return PrinterProfile(**data)

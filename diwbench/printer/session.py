@@ -40,6 +40,7 @@ import numpy as np
 
 from diwbench.envs import route as route_lib
 from diwbench.envs.print_env import MAX_OFFSET_MM, STEP_MM, action_speed
+from diwbench.printer.closed_loop import ControlFault
 from diwbench.printer.driver import PrinterDriver, PrinterError
 from diwbench.printer.profile import PrinterProfile
 
@@ -114,34 +115,54 @@ class PrintSession:
     "step limit", or the error), stop (how the printer was made safe: dispenser_off, lifted,
     emergency_stop, problem) and log."""
 
-    def __init__(self, profile: PrinterProfile, env, slice_index: int, actions: Callable[[int], np.ndarray], *,
-                 max_steps: int | None = None, policy_name: str = "", on_step: Callable[[int, int], None] | None = None,
-                 clock: Callable[[], float] = time.monotonic):
+    def __init__(self, profile: PrinterProfile, env, slice_index: int, actions: Callable[[int], np.ndarray] | None,
+                 *, max_steps: int | None = None, policy_name: str = "", on_step: Callable[[int, int], None] | None = None,
+                 clock: Callable[[], float] = time.monotonic, camera=None, frames_every: int = 1,
+                 sleep: Callable[[float], None] = time.sleep):
         if not 0 <= int(slice_index) < env.n_slices:
             raise ValueError(f"slice_index must be in [0, {env.n_slices}), got {slice_index}")
         if max_steps is not None and int(max_steps) < 1:
             raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+        if actions is None and (camera is None or not camera.closed):
+            raise ValueError("a print needs open-loop actions or a camera loop with a policy (closed loop)")
+        if int(frames_every) < 0:
+            raise ValueError(f"frames_every must be >= 0 (0: no raw frames in the log), got {frames_every}")
         check_travel(profile, env, slice_index)
         self.profile, self.env, self.slice_index = profile, env, int(slice_index)
         self.actions, self.policy_name, self.on_step, self.clock = actions, policy_name, on_step, clock
+        self.camera, self.frames_every, self.sleep = camera, int(frames_every), sleep
         self.limit = int(max_steps or env.episode_limit)
         self.outcome: dict[str, Any] = {"steps": 0, "finished": False, "ended_by": None, "error": None,
                                         "stop": None, "log": None}
         self._dispensing = False
         self._xy = None  # the nozzle's last commanded xy (bed frame), once it has moved
         self._lifted = True
+        self.t0: float | None = None  # the print's start on `clock` (print time 0)
+        self._pending: dict[str, Any] | None = None  # a step written once the look after it is taken
+
+    def print_time(self) -> float:
+        """Seconds since the print started (0 before it has)."""
+        return 0.0 if self.t0 is None else max(self.clock() - self.t0, 0.0)
 
     def open_log(self, path: str, **metadata):
         """The print log at `path` (`PrintLogWriter`), with this print's metadata."""
         from diwbench.recording import PrintLogWriter
 
         p, env = self.profile, self.env
+        if self.camera is not None:
+            metadata.setdefault("camera_calibration", self.camera.observer.calibration.to_dict())
+            metadata.setdefault("control_rules", {"rate_hz": self.camera.rules.rate_hz,
+                                                  "max_frame_age_s": self.camera.rules.frame_age_s,
+                                                  "max_stale": self.camera.rules.max_stale,
+                                                  "max_missed": self.camera.rules.max_missed,
+                                                  "closed_loop": self.camera.closed})
+        self.t0 = self.clock()
         writer = PrintLogWriter(
             path, source="printer", task=getattr(env, "task_id", None), slice=self.slice_index, split=env.split,
             policy=self.policy_name, profile={"name": p.name, "port": p.port, "bed_origin_mm": list(p.bed_origin_mm),
                                               "z_offset_mm": p.z_offset_mm,
                                               "dispense_synchronised": p.dispense_synchronised},
-            **metadata)
+            start_time_ns=time.time_ns(), **metadata)
         self.outcome["log"] = path
         return writer
 
@@ -161,30 +182,74 @@ class PrintSession:
             finally:
                 if log is not None:
                     with _signals_held(raise_after=out["error"] is None):
+                        self._flush_pending(log, None)
+                        if self.camera is not None:
+                            out["camera"] = {"held_steps": self.camera.stale_steps,
+                                             "missed_deadlines": self.camera.missed_deadlines}
                         log.write_summary(steps=out["steps"], finished=out["finished"], error=self._summary_error())
                         log.close()
         return out
 
+    def _flush_pending(self, log, look) -> None:
+        """Write the step waiting for the look after it (with that look's view; without one, the
+        print ended first: the last view taken, and an event that says so)."""
+        rec, self._pending = self._pending, None
+        if rec is None or log is None:
+            return
+        view = look.view if look is not None else (self.camera.last.view if self.camera.last is not None else None)
+        if look is None:
+            log.write_event("warning", f"step {rec['step']}'s view is the last one the camera gave before the print "
+                            f"ended, taken before the step", rec["time_s"])
+        log.write_step(**rec, view=view)
+
     def _print(self, printer: PrinterDriver, log) -> None:
-        p, out = self.profile, self.outcome
+        p, out, cam = self.profile, self.outcome, self.camera
         route = route_lib.take(self.env.routes, self.slice_index)
         z_print = float(self.env.sim.config.print_height_mm)
         lifted_z = z_print + p.lift_mm
         s = route.first_s
         start_xy = np.asarray(route_lib.point_at(route, s)[0])
-        t0 = self.clock()
+        if self.t0 is None:
+            self.t0 = self.clock()
+        recent = np.tile(np.asarray(self.env._initial_action(), np.float32)[None], (self.env.action_history, 1))
+        if cam is not None:
+            cam.warm_up(recent)
         for line in (*p.start_gcode, "G21", "G90"):  # the moves below are absolute, in mm, whatever the start left
             printer.send(line)
         self._move(printer, start_xy, lifted_z, p.travel_feed_mm_s)
         self._move(printer, start_xy, z_print, p.travel_feed_mm_s)
-        self._switch(printer, True)
+        motion_end = self.clock()  # the session's estimate of when the queued moves are done
+        last_ok = None  # when the printer acknowledged the last print move (the loop's clock)
+        continuing = False  # the last command was a print move the next step continues
         for t in range(self.limit):
-            a = np.clip(np.nan_to_num(np.asarray(self.actions(t), np.float32).reshape(2)), -1.0, 1.0)
+            look, deadline = None, (motion_end if continuing else None)
+            if cam is not None:
+                if deadline is not None:  # decide one period before the queued moves run out
+                    wait = deadline - cam.rules.period_s - self.clock()
+                    if wait > 0:
+                        self.sleep(wait)
+                else:
+                    self._wait_moves(printer)  # a run's first step: decided with the nozzle at rest
+                look = cam.look(t, float(s), self._xy, recent, not_before=last_ok)
+                self._flush_pending(log, look)
+            if cam is not None and cam.closed:
+                a, _ = cam.decide(look, recent[0])
+            else:
+                a = self.actions(t)
+            a = np.clip(np.nan_to_num(np.asarray(a, np.float32).reshape(2)), -1.0, 1.0)
             speed = float(action_speed(jnp.asarray(a[0])))
             offset = float(MAX_OFFSET_MM * a[1])
             adv = route_lib.advance_jit(route, s, STEP_MM, jnp.float32(offset))
-            self._move(printer, np.asarray(adv.xy), z_print, min(speed, p.max_feed_mm_s))
+            self._switch(printer, True)
+            feed = min(speed, p.max_feed_mm_s)
+            t_cmd = self.clock()
+            from_xy = self._xy
+            self._move(printer, np.asarray(adv.xy), z_print, feed)
+            t_ok = last_ok = self.clock()
+            missed = deadline is not None and t_ok > deadline
+            motion_end = max(t_ok, motion_end) + float(np.hypot(*(np.asarray(adv.xy) - np.asarray(from_xy)))) / feed
             run_done, path_done = bool(adv.run_done), bool(adv.path_done)
+            continuing = not run_done
             # where the step leaves the nozzle, as the env's step: at the next run's start after
             # a travel, lifted after the last step
             end_xy = adv.next_xy if run_done and not path_done else adv.xy
@@ -195,13 +260,18 @@ class PrintSession:
             if run_done and not path_done:
                 self._move(printer, np.asarray(adv.next_xy), lifted_z, p.travel_feed_mm_s)
                 self._move(printer, np.asarray(adv.next_xy), z_print, p.travel_feed_mm_s)
-                self._switch(printer, True)
-            if log is not None:
-                log.write_step(step=t, time_s=self.clock() - t0, action=a, speed_mm_s=speed, offset_mm=offset,
-                               nozzle_mm=nozzle, done=path_done)
+            record = dict(step=t, time_s=self.print_time(), action=a, speed_mm_s=speed, offset_mm=offset,
+                          nozzle_mm=nozzle, done=path_done)
+            if cam is not None:
+                cam.deadline(missed)
+                self._log_look(printer, log, look, a, t_cmd, t_ok, missed)
+                self._pending = record  # written with the look after the step, its view
+            elif log is not None:
+                log.write_step(**record)
             out["steps"] = t + 1
             if self.on_step is not None:
                 self.on_step(out["steps"], self.limit)
+            recent = np.concatenate([a[None], recent[:-1]])
             s = adv.s_next
             if path_done:
                 out["finished"] = True
@@ -214,6 +284,52 @@ class PrintSession:
         for line in p.end_gcode:
             printer.send(line)
         out["stop"] = {"dispenser_off": True, "lifted": True, "emergency_stop": False, "problem": None}
+        if cam is not None and self._pending is not None:
+            self._wait_moves(printer)
+            try:
+                final = cam.look(out["steps"], float(s), self._xy, recent, not_before=self.clock())
+            except ControlFault as err:  # the print is done: the last step keeps the view before it
+                log is not None and log.write_event("warning", f"no look after the last step: {err}", self.print_time())
+                final = None
+            self._flush_pending(log, final)
+
+    def _wait_moves(self, printer: PrinterDriver) -> None:
+        printer.wait_for_moves()
+
+    def _log_look(self, printer: PrinterDriver, log, look, action, t_cmd: float, t_ok: float, missed: bool) -> None:
+        """The look a step was decided on, and how: its frame and bed image, the stages' latency,
+        the position the printer reports (M114), the timing rules' verdicts."""
+        from diwbench.recording import schema as S
+
+        reported = None
+        try:
+            x, y, z = printer.position()
+            ox, oy, oz = self.profile.bed_origin_mm
+            reported = (x - ox, y - oy, z - oz - self.profile.z_offset_mm)
+        except PrinterError as err:
+            if printer.lost or printer.halted:
+                raise
+            if log is not None:
+                log.write_event("warning", f"step {look.step}: no position from the printer ({err})", self.print_time())
+        if log is None:
+            return
+        stages = dict(look.stages_ms, command=1e3 * (t_ok - t_cmd))
+        stages.setdefault("policy", 0.0)
+        frame_t = None if look.frame is None or self.t0 is None else max(look.frame.time_s - self.t0, 0.0)
+        if self.frames_every and look.step % self.frames_every == 0 and look.frame is not None:
+            log.write_image(S.CAMERA_TOPIC, look.frame.image, frame_t if frame_t is not None else self.print_time())
+            log.write_image(S.BED_IMAGE_TOPIC, look.seen.bed, frame_t if frame_t is not None else self.print_time(),
+                            fmt="png")
+        log.write_control(step=look.step, time_s=max(t_ok - self.t0, 0.0), stages_ms=stages,
+                          frame_to_command_ms=1e3 * (t_ok - look.frame_ready_s), deadline_missed=missed,
+                          stale=look.stale, action=action, frame_index=None if look.frame is None else look.frame.index,
+                          frame_time_s=frame_t, frame_age_ms=look.frame_age_ms, reported_mm=reported)
+        if missed:
+            log.write_event("warning", f"step {look.step}: the command went out after the queued moves had run out "
+                            f"(a missed deadline: the nozzle stopped)", self.print_time())
+        if look.stale:
+            log.write_event("warning", f"step {look.step}: no fresh frame (the newest was {look.frame_age_ms:.0f} ms "
+                            f"old): the last action was held", self.print_time())
 
     def _move(self, printer: PrinterDriver, xy, z: float, feed_mm_s: float) -> None:
         printer.move_to(self.profile.to_printer((float(xy[0]), float(xy[1]), z)), feed_mm_s)

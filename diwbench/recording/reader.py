@@ -42,7 +42,9 @@ class PrintLog:
     why reading stopped early, or None. gcode, events: the `/diw/gcode` transcript and the
     `/diw/log` events, each a list of {"time_s" (print time), "name", "level" (foxglove.LogLevel),
     "message"}; heightfields: how many `/diw/heightfield` grids the log holds (`read_heightfields`
-    reads them); recovery: the `diwbench.recovery` record of a file rebuilt from a cut one, or None.
+    reads them); recovery: the `diwbench.recovery` record of a file rebuilt from a cut one, or None;
+    control: the `/diw/control` messages of a closed-loop print (each stage's latency, the frame,
+    the timing rules' verdicts), in step order; camera_frames: how many `/camera/image` frames.
     """
 
     path: str
@@ -64,6 +66,8 @@ class PrintLog:
     events: list[dict[str, Any]] = field(default_factory=list)
     heightfields: int = 0
     recovery: dict[str, Any] | None = None
+    control: list[dict[str, Any]] = field(default_factory=list)
+    camera_frames: int = 0
 
     @property
     def steps(self) -> int:
@@ -83,6 +87,7 @@ class PrintLog:
             "summary": self.summary, "complete": self.complete, "truncated": self.truncated,
             "gcode_lines": len(self.gcode), "events": self.events, "heightfields": self.heightfields,
             "recovery": self.recovery, "extra_topics": self.extra_topics,
+            "camera_frames": self.camera_frames, "control_steps": len(self.control),
         }
 
 
@@ -119,6 +124,8 @@ def read_print_log(path: str | os.PathLike) -> PrintLog:
     views: dict[int, np.ndarray] = {}
     logs: dict[str, list[dict]] = {S.GCODE_TOPIC: [], S.EVENT_TOPIC: []}
     heightfields = 0
+    control: list[dict] = []
+    camera_frames = 0
     summary = None
     complete, truncated = False, None
     extra: dict[str, int] = {}
@@ -156,6 +163,12 @@ def read_print_log(path: str | os.PathLike) -> PrintLog:
                         logs[topic].append(_log_line(path, topic, record, metadata))
                     elif topic == S.HEIGHTFIELD_TOPIC:
                         heightfields += 1
+                    elif topic == S.CONTROL_TOPIC:
+                        control.append(_json(path, topic, record.data))
+                    elif topic == S.CAMERA_TOPIC:
+                        camera_frames += 1
+                    elif topic == S.BED_IMAGE_TOPIC:
+                        continue
                     elif topic == S.NOZZLE_TOPIC:
                         continue  # the same position as the step's nozzle_mm, for Foxglove
                     elif topic == S.SUMMARY_TOPIC:
@@ -178,6 +191,7 @@ def read_print_log(path: str | os.PathLike) -> PrintLog:
     log = _assemble(path, metadata, steps, views, summary, complete and truncated is None, truncated, extra)
     log.gcode, log.events = logs[S.GCODE_TOPIC], logs[S.EVENT_TOPIC]
     log.heightfields, log.recovery = heightfields, recovery
+    log.control, log.camera_frames = control, camera_frames
     return log
 
 

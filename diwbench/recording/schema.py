@@ -15,7 +15,12 @@ Schema), so the file opens in Foxglove and any MCAP reader without our code:
   back (printer prints);
 - `/diw/log` (`foxglove.Log`): what went wrong or was noted during the print (errors, warnings);
 - `/diw/summary` (`diwbench.PrintSummary`): once, at the end, the print's metrics (absent in
-  a file whose writer was killed).
+  a file whose writer was killed);
+- `/camera/image` (`foxglove.CompressedImage`, JPEG, closed-loop printer prints): the camera's
+  frame each step's decision was taken on, stamped with its capture time;
+- `/camera/bed` (`foxglove.CompressedImage`, PNG): that frame rectified onto the bed grid;
+- `/diw/control` (`diwbench.ControlStep`): per step of a closed-loop print, the frame's age, each
+  stage's latency, and whether the deadline was missed or the frame stale.
 
 MCAP log times (and the `timestamp` of the Foxglove messages) are wall-clock nanoseconds since
 the Unix epoch: the print's start (metadata start_time_ns) plus its print time. The print time
@@ -47,6 +52,9 @@ HEIGHTFIELD_TOPIC = "/diw/heightfield"
 GCODE_TOPIC = "/diw/gcode"
 EVENT_TOPIC = "/diw/log"
 SUMMARY_TOPIC = "/diw/summary"
+CAMERA_TOPIC = "/camera/image"
+BED_IMAGE_TOPIC = "/camera/bed"
+CONTROL_TOPIC = "/diw/control"
 
 SOURCES = ("simulation", "printer")
 
@@ -54,6 +62,7 @@ BED_FRAME_ID = "bed"
 """The bed frame: origin at the bed's corner, x and y along its sides, z up from the plate."""
 NOZZLE_FRAME_ID = "nozzle"
 VIEW_FRAME_ID = "nozzle_view"
+CAMERA_FRAME_ID = "camera"
 MM_TO_M = 1e-3
 
 STEP_SCHEMA_NAME = "diwbench.PrintStep"
@@ -189,6 +198,35 @@ SUMMARY_SCHEMA = {
     "required": ["steps", "finished"],
 }
 
+CONTROL_STAGES = ("frame_wait", "rectify", "ink", "observe", "policy", "command")
+"""The stages of a closed-loop step, in order: waiting for a fresh frame, rectifying it,
+measuring its ink, building the observation, the policy, and sending the command (until the
+firmware's `ok`)."""
+CONTROL_SCHEMA_NAME = "diwbench.ControlStep"
+CONTROL_SCHEMA = {
+    "title": CONTROL_SCHEMA_NAME,
+    "description": "How one closed-loop step was decided: the frame, each stage's latency, the timing rules.",
+    "type": "object",
+    "properties": {
+        "step": {"type": "integer", "minimum": 0, "description": "the control step the decision is for"},
+        "time_s": {"type": "number", "description": "print time when the command was sent, s"},
+        "frame_index": {"type": ["integer", "null"], "description": "the camera frame's number (null: no fresh frame)"},
+        "frame_time_s": {"type": ["number", "null"], "description": "the frame's capture time, print time, s"},
+        "frame_age_ms": {"type": ["number", "null"], "description": "the frame's age when its observation was built, ms"},
+        "stages_ms": {"type": "object", "description": "latency of each stage, ms: " + ", ".join(CONTROL_STAGES),
+                      "properties": {k: {"type": "number"} for k in CONTROL_STAGES}},
+        "frame_to_command_ms": {"type": "number",
+                                "description": "from the frame's capture to the command's ok, ms"},
+        "deadline_missed": {"type": "boolean",
+                            "description": "the command went out after the printer's queued moves had run out"},
+        "stale": {"type": "boolean", "description": "no fresh frame came in time: the last action was held"},
+        "action": {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2},
+        "reported_mm": {"type": ["array", "null"], "items": {"type": "number"},
+                        "description": "the position the printer reported (M114) after the step's command, bed frame, mm"},
+    },
+    "required": ["step", "time_s", "stages_ms", "frame_to_command_ms", "deadline_missed", "stale", "action"],
+}
+
 SCHEMAS = {
     STEP_TOPIC: (STEP_SCHEMA_NAME, STEP_SCHEMA),
     VIEW_TOPIC: (VIEW_SCHEMA_NAME, VIEW_SCHEMA),
@@ -197,6 +235,9 @@ SCHEMAS = {
     GCODE_TOPIC: (LOG_SCHEMA_NAME, LOG_SCHEMA),
     EVENT_TOPIC: (LOG_SCHEMA_NAME, LOG_SCHEMA),
     SUMMARY_TOPIC: (SUMMARY_SCHEMA_NAME, SUMMARY_SCHEMA),
+    CAMERA_TOPIC: (VIEW_SCHEMA_NAME, VIEW_SCHEMA),
+    BED_IMAGE_TOPIC: (VIEW_SCHEMA_NAME, VIEW_SCHEMA),
+    CONTROL_TOPIC: (CONTROL_SCHEMA_NAME, CONTROL_SCHEMA),
 }
 """topic -> (schema name, JSON Schema). A channel is registered when its first message is written."""
 

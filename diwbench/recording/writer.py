@@ -237,6 +237,59 @@ class PrintLogWriter:
         self._add(S.HEIGHTFIELD_TOPIC, grid, ns, self._next(S.HEIGHTFIELD_TOPIC))
         self._flush(force_sync=False)
 
+    def write_image(self, topic: str, image_bgr: np.ndarray, time_s: float, *, fmt: str = "jpeg",
+                    quality: int = 90) -> None:
+        """A camera image on `topic` (`schema.CAMERA_TOPIC`, the raw frame, or
+        `schema.BED_IMAGE_TOPIC`, the rectified bed) as foxglove.CompressedImage: image_bgr
+        (H, W, 3) uint8 in OpenCV's channel order, at print time `time_s` (s; a frame's capture
+        time), compressed as `fmt` ("jpeg" or "png")."""
+        import cv2
+
+        self._check_open()
+        if topic not in (S.CAMERA_TOPIC, S.BED_IMAGE_TOPIC):
+            raise ValueError(f"write_image: topic must be {S.CAMERA_TOPIC} or {S.BED_IMAGE_TOPIC}, got {topic!r}")
+        img = np.asarray(image_bgr)
+        if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3 or img.shape[0] == 0 or img.shape[1] == 0:
+            raise ValueError(f"write_image: image must be (H, W, 3) uint8 (BGR), got {img.dtype} {img.shape}")
+        if fmt not in ("jpeg", "png"):
+            raise ValueError(f"write_image: fmt must be jpeg or png, got {fmt!r}")
+        ok, data = cv2.imencode(".jpg" if fmt == "jpeg" else ".png", img,
+                                [cv2.IMWRITE_JPEG_QUALITY, int(quality)] if fmt == "jpeg" else [])
+        if not ok:
+            raise ValueError(f"write_image: OpenCV could not encode the image as {fmt}")
+        t = _time("write_image", time_s)
+        ns = self._ns(t)
+        frame_id = S.CAMERA_FRAME_ID if topic == S.CAMERA_TOPIC else S.BED_FRAME_ID
+        msg = {"timestamp": S.timestamp(ns), "frame_id": frame_id,
+               "data": base64.b64encode(data.tobytes()).decode("ascii"), "format": fmt}
+        self._add(topic, msg, ns, self._next(topic))
+        self._flush(force_sync=False)
+
+    def write_control(self, *, step: int, time_s: float, stages_ms: dict[str, float], frame_to_command_ms: float,
+                      deadline_missed: bool, stale: bool, action, frame_index: int | None = None,
+                      frame_time_s: float | None = None, frame_age_ms: float | None = None,
+                      reported_mm=None) -> None:
+        """How a closed-loop step was decided (`schema.CONTROL_SCHEMA`): the stages' latencies
+        (ms, keys of `schema.CONTROL_STAGES`), the timing rules' verdicts, the action, the frame
+        (its number, capture time as print time in s, age in ms) and the position the printer
+        reported (bed frame, mm)."""
+        self._check_open()
+        unknown = set(stages_ms) - set(S.CONTROL_STAGES)
+        if unknown:
+            raise ValueError(f"write_control: unknown stages {sorted(unknown)}; known: {list(S.CONTROL_STAGES)}")
+        msg = {"step": int(step), "time_s": _time("write_control", time_s),
+               "frame_index": None if frame_index is None else int(frame_index),
+               "frame_time_s": _number("frame_time_s", frame_time_s, optional=True),
+               "frame_age_ms": _number("frame_age_ms", frame_age_ms, optional=True),
+               "stages_ms": {k: _number(k, v) for k, v in stages_ms.items()},
+               "frame_to_command_ms": _number("frame_to_command_ms", frame_to_command_ms),
+               "deadline_missed": _flag("deadline_missed", deadline_missed), "stale": _flag("stale", stale),
+               "action": _vector("action", action, 2),
+               "reported_mm": None if reported_mm is None else _vector("reported_mm", reported_mm, 3)}
+        ns = self._ns(msg["time_s"])
+        self._add(S.CONTROL_TOPIC, msg, ns, int(step))
+        self._flush(force_sync=False)
+
     def write_gcode(self, direction: str, text: str, time_s: float) -> None:
         """One line of the G-code transcript: `direction` "sent" (host to printer) or "received"
         (the printer's reply), the line without its line ending, at print time `time_s` (s). A
@@ -313,6 +366,10 @@ class PrintLogWriter:
         if exc is not None and not self._summary_written:
             self.write_summary(steps=self._steps, finished=False, error=f"{exc_type.__name__}: {exc}".rstrip(": "))
         self.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
 
     @property
     def steps_written(self) -> int:
