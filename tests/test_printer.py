@@ -255,17 +255,47 @@ def test_print_command_on_the_fake_printer(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["metadata"]["source"] == "printer"
 
 
-@pytest.mark.parametrize("policy, message", [
-    ("width-feedback", "open-loop controllers only"),
-    ("constant:9,0", "speed must be in [0.2, 2.0] mm/s"),
-    ("log:/no/such.mcap", "no such file"),
+@pytest.mark.parametrize("policy, extra, message", [
+    ("width-feedback", [], "is closed loop: it reads the camera; give --camera SOURCE"),
+    ("constant:9,0", [], "speed must be in [0.2, 2.0] mm/s"),
+    ("log:/no/such.mcap", [], "no such file"),
+    ("baseline", ["--log", "out.txt"], "--log out.txt: expected a .mcap file name"),
+    ("width-feedback", ["--camera", "0"], "the camera needs its calibration (--calibration FILE"),
+    ("width-feedback", ["--camera", "virtual", "--calibration", "/no/such.json"], "camera calibration /no/such.json: no such file"),
 ])
-def test_print_command_refuses_what_it_cannot_run(policy, message, capsys):
+def test_print_command_refuses_what_it_cannot_run(policy, extra, message, capsys):
     from diwbench.cli import main
 
-    assert main(["print", "--task", "Outline-Tiny-v0", "--policy", policy, "--port", "fake://"]) == 2
+    assert main(["print", "--task", "Outline-Tiny-v0", "--policy", policy, "--port", "fake://", *extra]) == 2
     err = " ".join(capsys.readouterr().err.split())
     assert message in err and "Traceback" not in err
+
+
+def test_print_command_never_writes_over_a_log_and_refuses_a_bad_step_limit(tmp_path, capsys):
+    from diwbench.cli import main
+
+    log = tmp_path / "p.mcap"
+    log.write_bytes(b"a recording")
+    assert main(["print", "--task", "Outline-Tiny-v0", "--port", "fake://", "--log", str(log), "--no-progress"]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert "a file exists there already" in err and "nothing was sent" in err and "Traceback" not in err
+    assert log.read_bytes() == b"a recording"
+    assert main(["print", "--task", "Outline-Tiny-v0", "--port", "fake://", "--log", str(log), "--force",
+                 "--max-steps", "3", "--no-progress"]) == 0
+    assert log.read_bytes().startswith(b"\x89MCAP")
+    with pytest.raises(SystemExit) as exit_:
+        main(["print", "--task", "Outline-Tiny-v0", "--port", "fake://", "--max-steps", "-5"])
+    assert exit_.value.code == 2 and "expected a whole number >= 1" in capsys.readouterr().err
+
+
+def test_the_default_log_name_differs_for_prints_in_the_same_second(tmp_path, monkeypatch):
+    from diwbench.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    for _ in range(2):
+        assert main(["print", "--task", "Outline-Tiny-v0", "--port", "fake://", "--max-steps", "2", "--no-progress"]) == 0
+    logs = sorted((tmp_path / "logs").iterdir())
+    assert len(logs) == 2 and all(p.name.startswith("Outline-Tiny-v0-slice0-") for p in logs)
 
 
 # every end of a print leaves the printer safe ----------------------------------------------------
