@@ -263,12 +263,13 @@ class PrintSession:
             record = dict(step=t, time_s=self.print_time(), action=a, speed_mm_s=speed, offset_mm=offset,
                           nozzle_mm=nozzle, done=path_done)
             if cam is not None:
-                cam.deadline(missed)
                 self._log_look(printer, log, look, a, t_cmd, t_ok, missed)
                 self._pending = record  # written with the look after the step, its view
             elif log is not None:
                 log.write_step(**record)
             out["steps"] = t + 1
+            if cam is not None:
+                cam.deadline(missed)  # a fault after the step is sent and logged
             if self.on_step is not None:
                 self.on_step(out["steps"], self.limit)
             recent = np.concatenate([a[None], recent[:-1]])

@@ -134,6 +134,25 @@ class SimPlant:
                 self._deposit_cache = (self._version, np.asarray(self._deposit(self._state), np.float32))
             return self._deposit_cache[1]
 
+    def metrics(self, slice_index: int) -> dict[str, float]:
+        """The paper's metrics of the deposit now against slice `slice_index`'s target (the
+        env's own functions: average_offset_mm, under_mm, over_mm; height_std_um for infill)."""
+        import jax.numpy as jnp
+
+        from diwbench.envs import metrics as metrics_lib
+        from diwbench.envs import reward as reward_lib
+        from diwbench.envs import route as route_lib
+
+        env = self.env
+        route = route_lib.take(env.routes, jnp.int32(slice_index))
+        deposit = jnp.asarray(self.deposit_mm())
+        C = reward_lib.coverage(deposit, env.coverage_threshold_mm)
+        T = route.target.astype(jnp.float32)
+        out = metrics_lib.average_offset(C, T, route.outline_length, env.pixel_area_mm2)
+        if env.task == "infill":
+            out["height_std_um"] = metrics_lib.height_std_um(deposit, C, T)
+        return {k: float(v) for k, v in out.items()}
+
     def place_patch(self, box_mm, height_mm: float) -> None:
         """Lay a flat patch of ink `height_mm` thick on the bed box (x0, y0, x1, y1) mm: a
         calibration sample placed for the camera (as a printed patch is on a real printer)."""
