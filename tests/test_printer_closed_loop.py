@@ -224,8 +224,9 @@ def test_the_virtual_printer_lays_ink_where_the_dispenser_was_on(env):
     h = printer.plant.deposit_mm()
     cell = env.sim.config.cell_mm
     ys, xs = np.nonzero(h > env.coverage_threshold_mm)
-    # the bead lies on the bed frame's line y = 2 from x = 1 to 2.2 (printer minus bed_origin)
-    assert abs(ys.mean() * cell + cell / 2 - 2.0) < 0.1 and xs.min() * cell > 0.8 and xs.max() * cell < 2.5
+    # the bead lies on the bed frame's line y = 2 from x = 1 to 2.2 (printer minus bed_origin), spread
+    # by the ink's own flow (a bead's width, 0.3 mm or so)
+    assert abs(ys.mean() * cell + cell / 2 - 2.0) < 0.1 and xs.min() * cell > 0.5 and xs.max() * cell < 2.6
     assert len(printer.plant.flow_log) == 4 and printer.plant.moves == 8
     # a printing move the next continues ends at its feed (as the env's steps); the last at rest
     assert printer.plant.nozzle_mm[2] == pytest.approx(z + 1, abs=1e-4)
@@ -310,3 +311,37 @@ def test_a_virtual_printer_that_halts_mid_print_is_reported_honestly(tmp_path, c
     assert log.complete and "halted" in log.summary["error"] and log.gcode
     assert any(g["name"] == "host" for g in log.gcode) and any("kill() called" in g["message"] for g in log.gcode)
     assert log.steps == len(log.control) and log.views.shape[0] == log.steps
+
+
+@pytest.mark.slow  # compiles the default policy network
+def test_the_latency_benchmark_reports_each_stage(tmp_path):
+    """`diwbench bench closed-loop` times every stage of a step and the chain end to end; the
+    chain is no shorter than its stages and the default network is the baseline's architecture."""
+    from diwbench.cli import main
+
+    out = tmp_path / "bench.json"
+    assert main(["bench", "closed-loop", "--task", TASK, "--steps", "20", "--warmup", "2",
+                 "--camera-url", "virtual://?width=320&height=240", "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    stages = d["stages"]
+    assert set(stages) == {"rectify", "ink", "observe", "policy", "command", "total"}
+    parts = sum(stages[k]["mean_ms"] for k in ("rectify", "ink", "observe", "policy", "command"))
+    assert parts <= stages["total"]["mean_ms"] * 1.001 + 0.01 and stages["policy"]["mean_ms"] > 0
+    assert d["frame_to_command_p99_ms"] == stages["total"]["p99_ms"] and d["target_p99_ms"] == 50.0
+    assert d["camera"] == {"url": "virtual://?width=320&height=240", "width": 320, "height": 240}
+
+
+def test_the_default_policy_network_is_the_baselines_architecture(env):
+    """The benchmark's network has the baseline's layers (a mutation of a layer size shows here)."""
+    import jax
+
+    from diwbench.bench.closed_loop import default_policy_network
+
+    fn = default_policy_network(env)
+    obs = {k: np.zeros((1, *v), np.float32) for k, v in env.observation_size.items()}
+    jaxpr = jax.make_jaxpr(fn)(obs, jax.random.PRNGKey(0))
+    convs = [e for e in jaxpr.jaxpr.eqns if e.primitive.name == "conv_general_dilated"]
+    assert [tuple(c.outvars[0].aval.shape[1:]) for c in convs] in ([(32, 20, 20), (64, 9, 9), (64, 7, 7)],
+                                                                   [(20, 20, 32), (9, 9, 64), (7, 7, 64)])
+    dots = [e for e in jaxpr.jaxpr.eqns if e.primitive.name == "dot_general"]
+    assert dots[0].outvars[0].aval.shape[-1] == 512

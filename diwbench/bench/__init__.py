@@ -11,4 +11,6 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "env": ("diwbench.bench.env", "control steps/s of a task's environment (observations, rewards, resets)"),
     "evaluate": ("diwbench.bench.evaluate", "wall time of scoring a policy on a benchmark suite (compile included)"),
     "policy": ("diwbench.bench.policy", "latency (p50/p99 ms) of a trained PPO policy on one observation"),
+    "closed-loop": ("diwbench.bench.closed_loop",
+                    "latency of one closed-loop step, frame to command, per stage (rectify, ink, observe, policy, command)"),
 }
