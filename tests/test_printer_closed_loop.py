@@ -345,3 +345,38 @@ def test_the_default_policy_network_is_the_baselines_architecture(env):
                                                                    [(20, 20, 32), (9, 9, 64), (7, 7, 64)])
     dots = [e for e in jaxpr.jaxpr.eqns if e.primitive.name == "dot_general"]
     assert dots[0].outvars[0].aval.shape[-1] == 512
+
+
+def test_the_example_log_of_the_virtual_printer_opens_as_foxglove_reads_it():
+    """logs/'s closed-loop example: labelled a virtual printer's, small, whole, and every
+    message holds to its registered schema and, for a Foxglove type, to Foxglove's own (the
+    camera frames and bed images are foxglove.CompressedImage); its frames decode."""
+    from pathlib import Path
+
+    import cv2
+    import jsonschema
+    from mcap.reader import make_reader
+
+    path = Path(__file__).parent.parent / "logs" / "virtual-printer-outline-tiny-slice0-width-feedback.mcap"
+    assert path.stat().st_size < 300_000
+    log = read_print_log(path)
+    assert log.complete and log.source == "printer" and log.summary["finished"]
+    assert "virtual printer" in log.metadata["virtual_printer"]["note"] and log.metadata["profile"]["port"].startswith("sim://")
+    assert log.views.shape == (log.steps, 84, 84, 3) and len(log.control) == log.steps and log.gcode
+    official = {n: json.loads((Path(__file__).parent / "data" / "foxglove_schemas" / f"{n}.json").read_text())
+                for n in ("CompressedImage", "FrameTransform", "Log")}
+    seen = {}
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            msg = json.loads(message.data)
+            jsonschema.validate(msg, json.loads(schema.data))
+            if schema.name.startswith("foxglove."):
+                jsonschema.Draft202012Validator(official[schema.name.split(".", 1)[1]]).validate(msg)
+            if channel.topic in ("/camera/image", "/camera/bed"):
+                import base64
+
+                img = cv2.imdecode(np.frombuffer(base64.b64decode(msg["data"]), np.uint8), cv2.IMREAD_COLOR)
+                assert img is not None and img.shape[2] == 3
+            seen[channel.topic] = seen.get(channel.topic, 0) + 1
+    assert seen["/camera/image"] == seen["/camera/bed"] == log.camera_frames > 0
+    assert seen["/diw/control"] == seen["/diw/view"] == log.steps

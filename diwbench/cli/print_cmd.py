@@ -196,7 +196,11 @@ def run(args: argparse.Namespace) -> int:
                "camera": profile.camera or None, "closed_loop": closed, "connected": False, "resends": 0}
     # the log first: every attempt leaves one, also one whose port never opens
     try:
-        log = session.open_log(log_path, env_overrides=overrides, seed=None, overwrite=args.force)
+        extra_meta = {}
+        if virtual is not None:
+            extra_meta["virtual_printer"] = {"url": profile.port, "note": "a virtual printer: the simulator is its plant "
+                                             "(diwbench.printer.simulated), not a physical machine"}
+        log = session.open_log(log_path, env_overrides=overrides, seed=None, overwrite=args.force, **extra_meta)
     except LogExistsError as err:
         for thing in (camera, port):
             if thing is not None:

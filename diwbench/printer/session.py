@@ -319,8 +319,7 @@ class PrintSession:
         frame_t = None if look.frame is None or self.t0 is None else max(look.frame.time_s - self.t0, 0.0)
         if self.frames_every and look.step % self.frames_every == 0 and look.frame is not None:
             log.write_image(S.CAMERA_TOPIC, look.frame.image, frame_t if frame_t is not None else self.print_time())
-            log.write_image(S.BED_IMAGE_TOPIC, look.seen.bed, frame_t if frame_t is not None else self.print_time(),
-                            fmt="png")
+            log.write_image(S.BED_IMAGE_TOPIC, look.seen.bed, frame_t if frame_t is not None else self.print_time())
         log.write_control(step=look.step, time_s=max(t_ok - self.t0, 0.0), stages_ms=stages,
                           frame_to_command_ms=1e3 * (t_ok - look.frame_ready_s), deadline_missed=missed,
                           stale=look.stale, action=action, frame_index=None if look.frame is None else look.frame.index,

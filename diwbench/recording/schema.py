@@ -18,7 +18,7 @@ Schema), so the file opens in Foxglove and any MCAP reader without our code:
   a file whose writer was killed);
 - `/camera/image` (`foxglove.CompressedImage`, JPEG, closed-loop printer prints): the camera's
   frame each step's decision was taken on, stamped with its capture time;
-- `/camera/bed` (`foxglove.CompressedImage`, PNG): that frame rectified onto the bed grid;
+- `/camera/bed` (`foxglove.CompressedImage`, JPEG): that frame rectified onto the bed grid;
 - `/diw/control` (`diwbench.ControlStep`): per step of a closed-loop print, the frame's age, each
   stage's latency, and whether the deadline was missed or the frame stale.
 
