@@ -403,3 +403,41 @@ def test_camera_calibrate_and_show_commands(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["covered_mm2"] < 0.05
     assert main(["camera", "check", str(out), "--frame", str(frame)]) == 2  # the bare bed shows no board
     assert "found 0 corners" in capsys.readouterr().err
+
+
+def test_a_height_view_gets_the_ink_s_thickness(calibrated):
+    """For a height view (Infill-Tiny-v0), the deposit handed to the env's view is the ink's
+    measured thickness: the observation from the camera's frame of a bead is the env's own view
+    of that bead's heights (a coverage read, 0 or twice the threshold, would show a flat 0.08)."""
+    from diwbench.camera.observe import CameraObserver
+    from diwbench.envs import route as route_lib
+    from diwbench.envs.observation import PIXELS_KEY
+
+    env = diwbench_make("Infill-Tiny-v0")
+    assert env.deposit_view == "height"
+    cam, bed, cal, _ = calibrated
+    route = route_lib.take(env.routes, 0)
+    s = float(route.first_s) + 1.0
+    xy = np.asarray(route_lib.point_at(route, s)[0])
+    heights = np.zeros((CELLS, CELLS), np.float32)
+    heights[np.asarray(route.path) > 0] = 0.25  # a 0.25 mm bead along the planned path
+    heights = cv2.GaussianBlur(heights, (0, 0), 1.5)
+    bed.heights = heights
+    try:
+        observer = CameraObserver(env, cal)
+        seen = observer.see(cam.read().image)
+    finally:
+        bed.clear()
+    recent = np.zeros((env.action_history, 2), np.float32)
+    mine = observer.observation(seen.deposit_mm, 0, s, xy, recent)[PIXELS_KEY][..., 0]
+    theirs = np.asarray(observer.observation(heights, 0, s, xy, recent)[PIXELS_KEY][..., 0])
+    bead = theirs > 0.3
+    assert bead.sum() > 100
+    # on the bead the same heights (the rims' slopes, shaded, are off by more: a mean over the view)
+    assert abs(np.median(mine[bead]) - np.median(theirs[bead])) < 0.03 and np.abs(mine - theirs).mean() < 0.04
+
+
+def diwbench_make(task):
+    import diwbench
+
+    return diwbench.make(task)

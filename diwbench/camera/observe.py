@@ -7,13 +7,18 @@
 The frame is rectified onto the bed grid of the env's simulator (`CameraCalibration.rectify`),
 its ink measured (`ink`), and the deposit it shows is handed to `PrintEnv.observe`, the
 function the env's own step builds its observation with, so the policy sees on the printer
-what it saw in training. The deposit handed over is the ink's thickness where the calibration
-measures it (the calibration patch's thickness was given), so the env's view applies its own
-coverage threshold or height scale to it, as in the simulator. A calibration that measures
-coverage only (no thickness) serves a coverage view (the outline tasks) only: a covered cell
-(ink density above one half of the patch's) is given a height of twice the env's coverage
-threshold and an uncovered one 0, so the view's threshold on the bilinearly sampled height falls
-where the sampled coverage is one half.
+what it saw in training. The deposit handed over is what the env's view reads:
+
+- a height view (the infill tasks): the ink's thickness, which needs the calibration patch's
+  thickness; the view scales it by its own `height_scale_mm`;
+- a coverage view (the outline tasks): a covered cell (ink density above one half of the
+  patch's, `COVERAGE_LEVEL`) is given a height of twice the env's coverage threshold and an
+  uncovered one 0, so the view's threshold on the bilinearly sampled height falls where the
+  sampled coverage is one half. The thickness is not used there: the view's own threshold
+  (0.02 mm) lies in the bead's thin, sloped rim, where shading and blur bias a camera's
+  thickness; on the virtual camera the coverage read this way gives views closer to the
+  env's own (mean difference 0.007 and 0.010 against 0.008 and 0.014 from the thickness on
+  two prints of Outline-Tiny-v0).
 """
 
 from __future__ import annotations
@@ -66,9 +71,8 @@ class CameraObserver:
     def see_bed(self, bed: np.ndarray) -> Seen:
         """A rectified frame (R, R, 3) uint8, measured."""
         ink = self.calibration.ink(bed)
-        thickness = self.calibration.ink_model.patch_height_mm
-        if thickness is not None:
-            deposit = np.maximum(ink, 0.0) * np.float32(thickness)
+        if self.env.deposit_view == "height":
+            deposit = np.maximum(ink, 0.0) * np.float32(self.calibration.ink_model.patch_height_mm)
         else:
             deposit = np.where(ink > COVERAGE_LEVEL, np.float32(self.covered_mm), np.float32(0.0))
         return Seen(bed=bed, ink=ink, deposit_mm=deposit.astype(np.float32))
