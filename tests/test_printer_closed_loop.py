@@ -384,3 +384,22 @@ def test_the_example_log_of_the_virtual_printer_opens_as_foxglove_reads_it():
             seen[channel.topic] = seen.get(channel.topic, 0) + 1
     assert seen["/camera/image"] == seen["/camera/bed"] == log.camera_frames > 0
     assert seen["/diw/control"] == seen["/diw/view"] == log.steps
+
+
+def test_an_open_loop_print_with_a_camera_logs_what_it_saw(env, static_cal, tmp_path):
+    """The path planner's actions, the camera only watching: the commands are the planner's,
+    and the log gets the frames and the views a printer log had none of."""
+    from diwbench.cli.print_cmd import open_loop_actions
+
+    bed, cal = static_cal
+    actions, info = open_loop_actions("baseline", env)
+    loop = CameraLoop(env, 0, virtual_camera_from_url("virtual://?width=320&height=240", bed), CameraObserver(env, cal),
+                      None, rules=LoopRules(max_frame_age_s=2.0))
+    driver = PrinterDriver.open("fake://", boot_wait_s=0)
+    session = PrintSession(PrinterProfile(), env, 0, actions, camera=loop, max_steps=5)
+    session.run(driver, session.open_log(str(tmp_path / "p.mcap")))
+    feeds = [m.feed_mm_s for m in driver.transport.moves if m.dispensing]
+    assert np.allclose(feeds, info["speed_mm_s"], atol=0.01)
+    log = read_print_log(tmp_path / "p.mcap")
+    assert log.views.shape == (5, 84, 84, 3) and log.camera_frames == 5
+    assert log.metadata["control_rules"]["closed_loop"] is False
