@@ -458,13 +458,29 @@ class PrintEnv(Env):
         return jnp.array([speed_action(self.planned_speed_mm_s), 0.0], jnp.float32)
 
     def _observation(self, ps: PrintState, route, deposit, T, fx=None):
-        heading = route_lib.heading_at(route, ps.s)
+        return self._observe(route, deposit, T, ps.s, ps.sim.nozzle_pos[:2], ps.recent_actions, fx)
+
+    def observe(self, deposit, slice_index, s, nozzle_xy, recent_actions) -> dict[str, jax.Array]:
+        """The observation the env gives of `deposit` (R, R) heights in mm (the bed image, as
+        `Simulator.deposit`) while printing slice `slice_index` at arc length `s` (mm) along its
+        route, the nozzle at `nozzle_xy` (2,) mm, after the actions `recent_actions` (K, 2),
+        newest first (K = action_history). The env's own step builds its observation with this
+        function; a printer's camera (`diwbench.camera.observe`) builds its policy's input with
+        it too, from a deposit estimated from a frame. The env's camera effects (`effects`:
+        camera offset, gain and bias) are left out here: they stand for a camera's own errors,
+        which a frame already has. Pure; jit/vmap-able."""
+        route = route_lib.take(self.routes, jnp.asarray(slice_index, jnp.int32))
+        return self._observe(route, jnp.asarray(deposit, jnp.float32), self._target(route), jnp.asarray(s, jnp.float32),
+                             jnp.asarray(nozzle_xy, jnp.float32), jnp.asarray(recent_actions, jnp.float32))
+
+    def _observe(self, route, deposit, T, s, nozzle_xy, recent_actions, fx=None):
+        heading = route_lib.heading_at(route, s)
         threshold = self.coverage_threshold_mm if self.deposit_view == "coverage" else None
-        centre = ps.sim.nozzle_pos[:2] if fx is None else effects_lib.camera_centre(fx, ps.sim.nozzle_pos[:2])
+        centre = nozzle_xy if fx is None else effects_lib.camera_centre(fx, nozzle_xy)
         obs = pixels_observation(
             deposit, T, route.path.astype(jnp.float32), centre,
             heading, bed_size_mm=self.sim.config.bed_size_mm, height_threshold_mm=threshold,
-            height_scale_mm=self.height_scale_mm, state=ps.recent_actions.reshape(-1) if self.observe_action else None,
+            height_scale_mm=self.height_scale_mm, state=recent_actions.reshape(-1) if self.observe_action else None,
         )
         if fx is not None:
             lo, hi = mask_bounds(VIEW_PIXELS, MASK_FRACTION)
@@ -472,7 +488,7 @@ class PrintEnv(Env):
             view = obs[PIXELS_KEY]
             obs[PIXELS_KEY] = view.at[..., 0].set(effects_lib.camera_response(fx, view[..., 0], keep))
         if self.observe_bead:
-            bead = self._bead_profile(obs[PIXELS_KEY][..., 0], route, ps.s, ps.sim.nozzle_pos[:2], heading)
+            bead = self._bead_profile(obs[PIXELS_KEY][..., 0], route, s, nozzle_xy, heading)
             obs[STATE_KEY] = jnp.concatenate([obs[STATE_KEY], bead]) if STATE_KEY in obs else bead
         return obs
 
