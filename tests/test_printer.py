@@ -255,6 +255,31 @@ def test_print_command_on_the_fake_printer(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["metadata"]["source"] == "printer"
 
 
+def test_the_print_command_logs_every_line_sent_and_every_reply(tmp_path, monkeypatch):
+    """The log's G-code transcript (/diw/gcode, `PrintLogWriter.write_gcode`) holds every line
+    the printer was sent, in order, a resent line as often as it went out, and its replies."""
+    from diwbench.cli import main
+    from diwbench.printer.fake import FakeMarlin
+    from diwbench.recording import read_print_log
+    from diwbench.recording.schema import LOG_LEVELS
+
+    made, from_url = [], FakeMarlin.from_url.__func__
+    monkeypatch.setattr(FakeMarlin, "from_url", classmethod(lambda cls, url: made.append(from_url(cls, url)) or made[-1]))
+    assert main(["print", "--task", "Outline-Tiny-v0", "--slice", "2", "--port", "fake://?corrupt_lines=3",
+                 "--no-progress", "--log", str(tmp_path / "p.mcap")]) == 0
+    (fake,) = made
+    log = read_print_log(tmp_path / "p.mcap")
+    sent = [g["message"] for g in log.gcode if g["name"] == "host"]
+    assert sent == fake.received and len(sent) > 20  # M110, the start, every move and switch, the end
+    assert fake.resends == 1 and sum(line.startswith("N3 ") for line in sent) == 2
+    replies = [g for g in log.gcode if g["name"] == "printer"]
+    assert sum(g["message"].startswith("ok") for g in replies) >= len(sent) - 1
+    assert any("Resend: 3" in g["message"] for g in replies)
+    assert any(g["level"] == LOG_LEVELS["error"] and g["message"].startswith("Error:") for g in replies)
+    times = [g["time_s"] for g in log.gcode]
+    assert times == sorted(times) and times[0] >= 0.0
+
+
 @pytest.mark.parametrize("policy, extra, message", [
     ("width-feedback", [], "is closed loop: it reads the camera; give --camera SOURCE"),
     ("constant:9,0", [], "speed must be in [0.2, 2.0] mm/s"),
