@@ -74,6 +74,21 @@ def test_answers_are_sealed_apart_from_the_logs(printed):
         cases_lib.write_cases(cases[:1], out / "logs", out / "logs" / "answers.json")
 
 
+def test_a_fresh_run_prints_its_cases_anew_over_an_earlier_one(tmp_path):
+    """write_cases (`diwbench bench mismatch` without --resume) replaces an earlier run's logs in
+    its folder, the benchmark's own outputs; a printer model's log is otherwise never written over."""
+    from diwbench.recording import LogExistsError, read_print_log
+
+    cases = cases_lib.draw_cases(3, "quick")[:1]
+    first = cases_lib.write_cases(cases, tmp_path / "logs", tmp_path / "sealed" / "answers.json")
+    assert cases_lib.write_cases(cases, tmp_path / "logs", tmp_path / "sealed" / "answers.json") == first
+    assert read_print_log(first[0]).complete
+    assert set(cases_lib.open_answers(tmp_path / "sealed" / "answers.json", tmp_path / "logs")) == {cases[0].case_id}
+    c = cases[0]
+    with pytest.raises(LogExistsError):
+        BlindPrinter(c.task).write(first[0], slice_index=c.slice_index, actions=c.actions, truth=c.truth, seed=c.seed)
+
+
 def test_the_printer_prints_without_the_simulator(monkeypatch):
     """A print with the simulator's move, substep and the env's step and view made to fail runs
     all the same, on the env's clock (same acceleration limit, same plan)."""

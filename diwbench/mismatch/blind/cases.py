@@ -167,8 +167,9 @@ def _digest(answer: dict[str, Any], salt: str) -> str:
 
 def write_cases(cases: list[Case], logs_dir: str | os.PathLike, answers_path: str | os.PathLike,
                 on_case=None) -> list[str]:
-    """Print every case into `logs_dir` (CASE_ID.mcap), write the answers to `answers_path` and
-    the seals to logs_dir/SEALS_FILE; returns the log paths. on_case(i, n) after each."""
+    """Print every case into `logs_dir` (CASE_ID.mcap, replacing an earlier run's), write the
+    answers to `answers_path` and the seals to logs_dir/SEALS_FILE; returns the log paths.
+    on_case(i, n) after each."""
     logs_dir, answers_path = os.fspath(logs_dir), os.fspath(answers_path)
     if os.path.abspath(os.path.dirname(answers_path)) == os.path.abspath(logs_dir):
         raise ValueError(f"the answers ({answers_path}) must not lie in the logs folder {logs_dir}: the tool reads it")
@@ -180,7 +181,7 @@ def write_cases(cases: list[Case], logs_dir: str | os.PathLike, answers_path: st
         pr = printers.setdefault(case.task, BlindPrinter(case.task))
         path = os.path.join(logs_dir, f"{case.case_id}.mcap")
         pr.write(path, slice_index=case.slice_index, actions=case.actions, truth=case.truth, seed=case.seed,
-                 case=case.case_id)
+                 overwrite=True, case=case.case_id)  # the benchmark's own outputs: a fresh run prints them anew
         salt = secrets.token_hex(16)
         answer = case.answer()
         answers[case.case_id] = {"salt": salt, "answer": answer}

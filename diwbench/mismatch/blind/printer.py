@@ -366,15 +366,16 @@ class BlindPrinter:
         return {k: np.asarray(v) for k, v in out.items()} | {"height_mm": h}
 
     def write(self, path: str | os.PathLike, *, slice_index: int, actions, truth: Truth, seed: int,
-              **metadata: Any) -> int:
+              overwrite: bool = False, **metadata: Any) -> int:
         """Print and write the log to `path` (a printer's: no flow factor, no reward); returns the
-        steps written. `metadata` goes into the log (never the truth)."""
+        steps written. `metadata` goes into the log (never the truth). overwrite: replace a file
+        at `path` (default: LogExistsError naming it)."""
         from diwbench.recording.writer import PrintLogWriter
 
         res = self.print(slice_index, actions, truth, seed)
         n = len(res["time_s"])
-        with PrintLogWriter(path, source="printer", task=self.task, slice=int(slice_index), split=self.env.split,
-                            policy="baseline", **metadata) as log:
+        with PrintLogWriter(path, source="printer", overwrite=overwrite, task=self.task, slice=int(slice_index),
+                            split=self.env.split, policy="baseline", **metadata) as log:
             for k in range(n):
                 log.write_step(step=k, time_s=float(res["time_s"][k]), action=res["action"][k],
                                speed_mm_s=float(res["speed_mm_s"][k]), offset_mm=float(res["offset_mm"][k]),
