@@ -102,6 +102,10 @@ def spec_folder(tmp_path, monkeypatch):
     ('[Bad-v0]\nbase = "Outline-v0"\nsim = { pool_size = "many" }\n', "[Bad-v0]: sim.pool_size must be an integer"),
     ('[Bad-v0]\nbase = "Outline-v0"\nsim = { pool = 3 }\n', "[Bad-v0]: sim: unknown field 'pool'"),
     ('[Bad-v0]\nbase = "Outline-v0"\nsim = 3\n', "[Bad-v0]: sim must be a table"),
+    ('[Bad-v0]\nbase = "Outline-v0"\neffects = 1.2\n', "[Bad-v0]: effects must be a table"),
+    ('[Bad-v0]\nbase = "Outline-v0"\neffects = { flow_gainn = 1.2 }\n',
+     "[Bad-v0]: effects: unknown effect parameter 'flow_gainn'"),
+    ('[Bad-v0]\nbase = "Outline-v0"\neffects = { flow_gain = 9.0 }\n', "[Bad-v0]: effects.flow_gain must be in [0.05, 5.0]"),
     ('[Outline-v0]\ntask = "outline"\n', "task id 'Outline-v0' is defined twice"),
 ])
 def test_a_broken_spec_fails_alone_and_by_name(spec_folder, capsys, toml, message):
@@ -156,6 +160,7 @@ def test_a_spec_file_that_is_not_toml_is_reported_and_the_rest_work(spec_folder,
     ({"episode_limit": "10"}, "override episode_limit must be an integer"),
     ({"pool_size": 1.5}, "override pool_size must be an integer"),
     ({"observe_bead": 1}, "override observe_bead must be true or false"),
+    ({"effects": {"ooze_mm3": "x"}}, "override effects.ooze_mm3 must be a finite number"),
 ])
 def test_overrides_of_the_wrong_type_are_refused_by_name(override, message):
     with pytest.raises(ValueError, match=message):
