@@ -154,3 +154,27 @@ def test_effects_on_change_the_print_as_they_say():
     assert view_b[0, 0] == pytest.approx(0.2) and view_n[0, 0] == 0.0 and view_b[40, 40] == 0.0  # mask untouched
     assert float(out["bias"][2]) == float(out["nominal"][2]) and float(out["bias"][0]) == float(out["nominal"][0])
     assert float(out["bed"][3][2]) == pytest.approx(0.254 - 0.05, abs=1e-6)
+
+
+@pytest.mark.slow
+def test_observe_of_a_given_deposit_leaves_the_camera_effects_out():
+    """`PrintEnv.observe` (a printer's camera builds its policy's input with it, from a frame that
+    has its camera's errors already) is the nominal env's view of the deposit; the env's own step
+    views it through the camera effects (offset, gain, bias)."""
+    import diwbench
+    from diwbench.envs.observation import PIXELS_KEY
+
+    camera = {"camera_gain": 0.7, "camera_bias": 0.05, "camera_offset_x_mm": 0.3}
+    env, nominal = diwbench.make("Outline-Tiny-v0", effects=camera), diwbench.make("Outline-Tiny-v0")
+    st = jax.jit(env.reset_to)(jax.random.PRNGKey(0), 0)
+    step = jax.jit(env.step)
+    for _ in range(6):
+        st = step(st, jnp.array([0.0, 0.0]))
+    ps = st.pipeline_state
+    args = (env.sim.deposit(ps.sim), ps.slice_index, ps.s, ps.sim.nozzle_pos[:2], ps.recent_actions)
+    seen, want = jax.jit(env.observe)(*args), jax.jit(nominal.observe)(*args)
+    for k in want:
+        np.testing.assert_array_equal(np.asarray(seen[k]), np.asarray(want[k]))
+    stepped = np.asarray(st.obs[PIXELS_KEY])[..., 0]
+    assert stepped[0, 0] == pytest.approx(0.05) and np.asarray(seen[PIXELS_KEY])[0, 0, 0] == 0.0
+    assert np.abs(stepped - np.asarray(seen[PIXELS_KEY])[..., 0]).max() > 0.1
