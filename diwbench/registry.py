@@ -48,7 +48,7 @@ SPEC_TYPES = {
     "episode_limit": _INT, "effects": _TABLE, "score": _STR, "reference": _TABLE,
 }
 """What each spec key takes (a spec's value and an override of `make` alike)."""
-_NULLABLE = ("flow_mm3_s",)
+_NULLABLE = ("flow_mm3_s", "effects")
 """Keys an override may set to None (null on the command line): their default is None."""
 _SIM_TYPES = {f.name: {"int": _INT, "float": _NUMBER, "bool": _BOOL, "str": _STR}.get(str(f.type))
               for f in dataclasses.fields(SimConfig)}
