@@ -289,9 +289,11 @@ def test_end_to_end_the_virtual_printer_prints_as_the_env_does(env, tmp_path, ca
     assert main(["replay", log_path, "--noise", "off", "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["max_nozzle_err_mm"] < 1e-3 and rep["max_view_diff"] < 0.1
-    assert main(["mismatch", log_path, "--grid", "4", "--windows", "2", "--no-progress", "--json"]) == 0
+    assert main(["mismatch", log_path, "--effects", "flow_gain", "--pairs", "0", "--iterations", "1",
+                 "--chance", "2", "--no-progress", "--json"]) == 0
     mis = json.loads(capsys.readouterr().out)
-    assert mis["steps"] == log.steps
+    assert mis["steps"] == [log.steps] and mis["located"]["recordings"][0]["steps"] == log.steps
+    assert mis["verdict"] in ("none", "named", "unexplained") and mis["settings"]["floor_factor"] == 30.0
 
 
 @pytest.mark.slow
