@@ -26,7 +26,7 @@ SPEC_KEYS = (
     "task", "description", "base", "sim", "material", "noise", "dataset", "split", "dataset_kwargs",
     "flow_mm3_s", "planned_speed_mm_s", "travel_substeps", "final_settle_s",
     "coverage_threshold_mm", "height_scale_mm", "deposit_view", "observe_action", "action_history", "observe_bead", "bead_mask_overlap", "std_weight",
-    "episode_limit", "score", "reference",
+    "episode_limit", "effects", "score", "reference",
 )
 """Keys a task spec (and an override of `make`) may set."""
 NOT_ENV_KEYS = ("score", "reference")
@@ -45,10 +45,10 @@ SPEC_TYPES = {
     "planned_speed_mm_s": _NUMBER, "travel_substeps": _INT, "final_settle_s": _NUMBER,
     "coverage_threshold_mm": _NUMBER, "height_scale_mm": _NUMBER, "deposit_view": _STR, "observe_action": _BOOL,
     "action_history": _INT, "observe_bead": _BOOL, "bead_mask_overlap": _BOOL, "std_weight": _NUMBER,
-    "episode_limit": _INT, "score": _STR, "reference": _TABLE,
+    "episode_limit": _INT, "effects": _TABLE, "score": _STR, "reference": _TABLE,
 }
 """What each spec key takes (a spec's value and an override of `make` alike)."""
-_NULLABLE = ("flow_mm3_s",)
+_NULLABLE = ("flow_mm3_s", "effects")
 """Keys an override may set to None (null on the command line): their default is None."""
 _SIM_TYPES = {f.name: {"int": _INT, "float": _NUMBER, "bool": _BOOL, "str": _STR}.get(str(f.type))
               for f in dataclasses.fields(SimConfig)}
@@ -80,6 +80,13 @@ def check_spec_value(key: str, value: Any, *, nullable: bool = False) -> str | N
                 inner = _type_error(v, _SIM_TYPES[field])
                 if inner:
                     return f"sim.{field} {inner}"
+        if problem is None and key == "effects":
+            from diwbench.envs.effects import check_effects  # names, numbers, ranges, as the env checks them
+
+            try:
+                check_effects(value)
+            except ValueError as exc:
+                return str(exc)
         return None if problem is None else f"{key} {problem}"
     if key in _SIM_TYPES:
         problem = _type_error(value, _SIM_TYPES[key])
