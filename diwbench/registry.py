@@ -25,26 +25,28 @@ from diwbench.sim.config import SimConfig
 SPEC_KEYS = (
     "task", "description", "base", "sim", "material", "noise", "dataset", "split", "dataset_kwargs",
     "flow_mm3_s", "planned_speed_mm_s", "travel_substeps", "final_settle_s",
-    "coverage_threshold_mm", "height_scale_mm", "deposit_view", "observe_action", "action_history", "observe_bead", "bead_mask_overlap", "std_weight",
-    "episode_limit", "effects", "score", "reference",
+    "coverage_threshold_mm", "height_scale_mm", "deposit_view", "observe_action", "action_history", "observe_bead",
+    "bead_mask_overlap", "hide_views", "std_weight", "episode_limit", "effects", "score", "reference",
 )
 """Keys a task spec (and an override of `make`) may set."""
 NOT_ENV_KEYS = ("score", "reference")
 """Spec keys that describe how the benchmark scores a task, not how its env is built."""
 OBSERVATION_KEYS = ("deposit_view", "height_scale_mm", "observe_action", "action_history", "observe_bead",
-                    "bead_mask_overlap")
+                    "bead_mask_overlap", "hide_views")
 """The overrides that change only what a policy observes: the ones a leaderboard submission may
 set (every other key would change the task it is scored on)."""
 
 _SIM_FIELDS = tuple(f.name for f in dataclasses.fields(SimConfig))
 
 _NUMBER, _INT, _BOOL, _STR, _TABLE = "a number", "an integer", "true or false", "a string", "a table"
+_VIEWS = "a list of view names"  # checked by diwbench.envs.observation.check_hide_views
 SPEC_TYPES = {
     "task": _STR, "description": _STR, "base": _STR, "sim": _TABLE, "material": _STR, "noise": _NUMBER,
     "dataset": _STR, "split": _STR, "dataset_kwargs": _TABLE, "flow_mm3_s": _NUMBER,
     "planned_speed_mm_s": _NUMBER, "travel_substeps": _INT, "final_settle_s": _NUMBER,
     "coverage_threshold_mm": _NUMBER, "height_scale_mm": _NUMBER, "deposit_view": _STR, "observe_action": _BOOL,
-    "action_history": _INT, "observe_bead": _BOOL, "bead_mask_overlap": _BOOL, "std_weight": _NUMBER,
+    "action_history": _INT, "observe_bead": _BOOL, "bead_mask_overlap": _BOOL, "hide_views": _VIEWS,
+    "std_weight": _NUMBER,
     "episode_limit": _INT, "effects": _TABLE, "score": _STR, "reference": _TABLE,
 }
 """What each spec key takes (a spec's value and an override of `make` alike)."""
@@ -70,6 +72,14 @@ def check_spec_value(key: str, value: Any, *, nullable: bool = False) -> str | N
     """Why `value` does not fit spec key `key` (or a SimConfig field), naming the key ("noise
     must be a number, got 'high' (str)"), or None if it fits."""
     if value is None and nullable and key in _NULLABLE:
+        return None
+    if SPEC_TYPES.get(key) == _VIEWS:
+        from diwbench.envs.observation import check_hide_views  # the names, as the env checks them
+
+        try:
+            check_hide_views(value)
+        except ValueError as exc:
+            return str(exc)
         return None
     if key in SPEC_TYPES:
         problem = _type_error(value, SPEC_TYPES[key])

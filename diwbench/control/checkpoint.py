@@ -145,7 +145,16 @@ class Policy:
 
     def check_env(self, env) -> None:
         """ValueError naming the keys if `env`'s observations lack one this policy reads, or give
-        it another shape (a run trained with `--env observe_action=true` needs that env)."""
+        it another shape (a run trained with `--env observe_action=true` needs that env), or if
+        `env` blanks other view channels than the run was trained with (`hide_views`, which
+        keeps the shape)."""
+        from diwbench.envs.observation import check_hide_views
+
+        trained = (run_env_overrides(self.run) or {}).get("hide_views", [])
+        if hasattr(env, "hide_views") and tuple(env.hide_views) != tuple(check_hide_views(trained)):
+            raise ValueError(f"checkpoint {self.step_dir} was trained with hide_views={list(check_hide_views(trained))}, "
+                             f"but the env hides {list(env.hide_views)}: make the env with the run's overrides "
+                             f"(--env 'hide_views={json.dumps(list(check_hide_views(trained)))}')")
         if not isinstance(self.observation_size, dict) or not isinstance(env.observation_size, dict):
             return
         have = {k: tuple(v) for k, v in env.observation_size.items()}

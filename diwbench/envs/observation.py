@@ -40,6 +40,11 @@ DEFAULT_HEIGHT_SCALE_MM = 1.0
 CHANNELS = ("height", "target", "path")
 """Channel order of the view's last axis."""
 
+VIEWS = ("bed", "target", "path")
+"""The view's channels as the observation ablations name them (PrintEnv's `hide_views`), in
+CHANNELS order: "bed" is the deposit channel (coverage or height), "target" the target slice,
+"path" the planned print path."""
+
 VIEW_MM = 3.5
 """Side of the environments' in-situ view, mm."""
 
@@ -57,6 +62,23 @@ def _positive_number(name: str, value: Any) -> float:
     if not np.isfinite(value) or value <= 0.0:
         raise ValueError(f"{name} must be a positive finite number, got {value!r}")
     return value
+
+
+def check_hide_views(value: Any) -> tuple[str, ...]:
+    """`value`, a list of names from VIEWS, each at most once, as a tuple in VIEWS order (static);
+    ValueError naming `hide_views` and the allowed names otherwise."""
+    names = list(value) if isinstance(value, (list, tuple)) else None
+    if names is None or not all(isinstance(n, str) and n in VIEWS for n in names) or len(set(names)) != len(names):
+        raise ValueError(f"hide_views must be a list of view names from {list(VIEWS)}, each at most once "
+                         f"(e.g. hide_views=[\"bed\"]; [] hides none), got {value!r} ({type(value).__name__})")
+    return tuple(n for n in VIEWS if n in names)
+
+
+def hide_channels(view: jax.Array, hidden: tuple[str, ...]) -> jax.Array:
+    """`view` (..., P, P, 3) with the channels named in `hidden` (static names from VIEWS) set
+    to 0 everywhere, the others unchanged; float32."""
+    keep = np.array([name not in check_hide_views(hidden) for name in VIEWS])
+    return jnp.where(keep, jnp.asarray(view, jnp.float32), jnp.float32(0.0))
 
 
 def mask_bounds(pixels: int, mask_fraction: float) -> tuple[int, int]:

@@ -21,7 +21,8 @@ Observation: {"pixels/view": (84, 84, 3)} in-situ view (diwbench.envs.observatio
   last, newest first, (speed, offset) each (clipped to [-1, 1]; before the first step, the
   planned speed's action and offset 0); with `observe_bead`, "state" also holds (after the
   actions, if any) the bead read across the planned path at 12 distances behind the nozzle,
-  relative to the planned bead (diwbench.envs.bead_profile).
+  relative to the planned bead (diwbench.envs.bead_profile). With `hide_views` (the paper's
+  observation ablations), the named channels of the view read 0 everywhere.
 Reward: the change of the privileged whole-bed score (diwbench.envs.reward) of the deposit
   (heightfield + particles still moving) divided by one step's bead area (w * 0.315 mm^2), so
   one step of perfectly placed bead earns about 1.
@@ -53,7 +54,16 @@ from diwbench.envs import effects as effects_lib
 from diwbench.envs import metrics as metrics_lib
 from diwbench.envs import reward as reward_lib
 from diwbench.envs import route as route_lib
-from diwbench.envs.observation import MASK_FRACTION, PIXELS_KEY, STATE_KEY, VIEW_PIXELS, mask_bounds, pixels_observation
+from diwbench.envs.observation import (
+    MASK_FRACTION,
+    PIXELS_KEY,
+    STATE_KEY,
+    VIEW_PIXELS,
+    check_hide_views,
+    hide_channels,
+    mask_bounds,
+    pixels_observation,
+)
 from diwbench.sim import gantry
 from diwbench.sim.config import SimConfig, _check_int
 from diwbench.sim.materials import _check_range
@@ -162,6 +172,16 @@ class PrintEnv(Env):
         path runs back beside material it laid earlier (a hairpin, a thin wall printed out and
         back: `bead_profile.overlapped_points`, from the plan), whose read-out holds that
         material too; a controller then knows the read is not this bead's.
+      hide_views: the view's channels to blank, for the observation ablations of Piovarci et
+        al. 2022 (Table 1): a list of names from `observation.VIEWS`, "bed" (the deposit
+        channel), "target", "path"; each named channel reads 0 everywhere, the others are
+        unchanged (default []: none). Zeroed, not removed: the view keeps its (84, 84, 3) shape
+        and channel order, so the same vision network (Brax's make_ppo_networks_vision, its
+        first convolution over 3 channels) trains on every configuration, parameter for
+        parameter, the channel indices that the bead read-out, the camera effects and the
+        view-reading controllers use stay valid, and a policy bundle's observation_size holds
+        (the shape cannot tell the ablation, so a policy's `check_env` compares the option). Not with observe_bead when "bed" is
+        hidden: the read-out is taken from the bed channel.
       std_weight: infill only, weight (mm^2 per mm) of the height-std term of the score.
       episode_limit: step limit suggested to training wrappers (`episode_length`).
       effects: physics the nominal step leaves out, {parameter: value} of
@@ -193,6 +213,7 @@ class PrintEnv(Env):
         action_history: int = 1,
         observe_bead: bool = False,
         bead_mask_overlap: bool = False,
+        hide_views: list[str] | tuple[str, ...] = (),
         std_weight: float = 100.0,
         episode_limit: int = 1000,
         effects: dict | None = None,
@@ -234,6 +255,10 @@ class PrintEnv(Env):
         if bead_mask_overlap and not observe_bead:
             raise ValueError("bead_mask_overlap masks the observe_bead read-out: it needs observe_bead=true")
         self.bead_mask_overlap = bead_mask_overlap
+        self.hide_views = check_hide_views(hide_views)
+        if observe_bead and "bed" in self.hide_views:
+            raise ValueError("observe_bead reads the bead from the view's bed channel, which hide_views=[\"bed\"] "
+                             "blanks: the no-bed ablation needs observe_bead=false")
         self.std_weight = _number("std_weight", std_weight, 0.0, 1e6, "mm^2/mm")
         self.episode_limit = _integer("episode_limit", episode_limit, 1, 1_000_000)
         self.effect_values = effects_lib.check_effects(effects)
@@ -490,6 +515,8 @@ class PrintEnv(Env):
         if self.observe_bead:
             bead = self._bead_profile(obs[PIXELS_KEY][..., 0], route, s, nozzle_xy, heading)
             obs[STATE_KEY] = jnp.concatenate([obs[STATE_KEY], bead]) if STATE_KEY in obs else bead
+        if self.hide_views:  # last: every channel above is computed as without the ablation
+            obs[PIXELS_KEY] = hide_channels(obs[PIXELS_KEY], self.hide_views)
         return obs
 
     def _bead_profile(self, channel, route, s, nozzle_xy, heading) -> jax.Array:
@@ -525,7 +552,7 @@ class PrintEnv(Env):
             "final_settle_s": self.final_settle_s, "episode_limit": self.episode_limit,
             "deposit_view": self.deposit_view, "observe_action": self.observe_action,
             "action_history": self.action_history, "observe_bead": self.observe_bead,
-            "bead_mask_overlap": self.bead_mask_overlap, "effects": dict(self.effect_values),
+            "bead_mask_overlap": self.bead_mask_overlap, "hide_views": list(self.hide_views), "effects": dict(self.effect_values),
         }
 
 

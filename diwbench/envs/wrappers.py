@@ -101,7 +101,8 @@ class ResidualActionWrapper(Wrapper):
     or a controller `center(obs) -> (action_size,)` of the env's current observation (the one
     the policy acted on; e.g. diwbench.control.flow_estimate). `scale` (action_size,) in [0, 1],
     default 1, is how far each channel's correction reaches: 0 keeps that channel at `center`
-    whatever the policy outputs (e.g. a speed-only policy)."""
+    whatever the policy outputs: (1, 0) is a speed-only (velocity-only) policy, the offset on
+    the planned path; (0, 1) an offset-only (displacement-only) one, at the centre's speed."""
 
     def __init__(self, env: Env, center, scale=None):
         super().__init__(env)
@@ -131,8 +132,10 @@ def checked_action_scale(scale, n: int, name: str = "scale") -> np.ndarray:
 
 
 def residual_action(action: jax.Array, center, scale=1.0) -> jax.Array:
-    """The env action clip(center + scale * action, -1, 1) of a residual policy's `action` (..., A)."""
-    return jnp.clip(scale * action + center, -1.0, 1.0)
+    """The env action clip(center + scale * action, -1, 1) of a residual policy's `action` (..., A).
+    A NaN in `action` counts as 0 (no correction) and +-inf as the largest float, so that a
+    channel of scale 0 is exactly `center` whatever the policy outputs (0 x inf would be NaN)."""
+    return jnp.clip(scale * jnp.nan_to_num(jnp.asarray(action, jnp.float32)) + center, -1.0, 1.0)
 
 
 def wrap_for_training(
