@@ -24,6 +24,7 @@ import datetime
 import hashlib
 import json
 import os
+import shlex
 import subprocess
 import time
 from pathlib import Path
@@ -241,15 +242,16 @@ def _mean_stat(per_print: list[np.ndarray], key: str) -> float:
 
 def reproduce_command(policies: Sequence[str], task: str, suite: str, draws, env_overrides=None,
                       max_slices=None) -> str:
-    """The `diwbench evaluate` command line that makes the records again (the same batch)."""
+    """The `diwbench evaluate` command line that makes the records again (the same batch), as a
+    POSIX shell reads it."""
     parts = ["diwbench", "evaluate"]
     for p in policies:
         parts += ["--policy", p]
     parts += ["--task", task, "--suite", suite]
     if list(draws) != list(DEFAULT_DRAWS):
         parts += ["--draws", ",".join(str(d) for d in draws)]
-    for k, v in (env_overrides or {}).items():
-        parts += ["--env", f"{k}={json.dumps(v)}"]
+    for k, v in (env_overrides or {}).items():  # quoted where the shell would change it (a JSON list)
+        parts += ["--env", shlex.quote(f"{k}={json.dumps(v, separators=(',', ':'))}")]
     if max_slices is not None:
         parts += ["--slices", str(max_slices)]
     return " ".join(parts)
