@@ -1,4 +1,5 @@
-"""Statistics of a paired comparison of two controllers over the same slices.
+"""Statistics of a paired comparison of two controllers over the same slices, and of a family
+of such comparisons (Holm's correction; the ablation table of `compare_configurations`).
 
 Each slice is printed by the baseline (constant path planner) and by the controller under the
 same flow-noise draws, so the per-slice results are paired; the paper (Piovarci et al. 2022)
@@ -144,3 +145,85 @@ def suite_score(reference, policy) -> dict[str, Any]:
         "t_test_prints": {k: by_print[k] for k in ("t", "df", "p_two_sided", "p_one_sided")},
         "per_slice_improvement": per_slice.tolist(),
     }
+
+
+def holm(p_values: Sequence[float], alpha: float = 0.05) -> dict[str, Any]:
+    """Holm-Bonferroni step-down correction of a family of m p-values.
+
+    With the p-values sorted ascending, p_(1) <= ... <= p_(m), the adjusted value of the i-th is
+    max over j <= i of min(1, (m - j + 1) p_(j)) (Holm 1979); a hypothesis is rejected where its
+    adjusted p is <= alpha, which holds the family-wise error rate at alpha. A NaN p-value (an
+    undefined test) counts in m, is never rejected and gets a NaN adjusted value.
+
+    Returns {"alpha", "m", "p_adjusted": [m] in the input order, "reject": [m] bools}.
+    """
+    if isinstance(alpha, bool) or not isinstance(alpha, (int, float)) or not 0.0 < float(alpha) < 1.0:
+        raise ValueError(f"alpha must be a number in (0, 1), got {alpha!r}")
+    p = np.asarray(p_values, np.float64).reshape(-1)
+    finite = ~np.isnan(p)
+    if np.any((p[finite] < 0.0) | (p[finite] > 1.0)):
+        raise ValueError(f"p_values must lie in [0, 1] (or be NaN), got {p.tolist()}")
+    m = int(p.size)
+    adjusted = np.full(m, np.nan)
+    order = np.argsort(np.where(finite, p, np.inf), kind="stable")[: int(finite.sum())]
+    if order.size:
+        scaled = np.minimum(1.0, (m - np.arange(order.size)) * p[order])
+        adjusted[order] = np.maximum.accumulate(scaled)
+    reject = finite & (np.nan_to_num(adjusted, nan=np.inf) <= float(alpha))
+    return {"alpha": float(alpha), "m": m, "p_adjusted": adjusted.tolist(), "reject": reject.tolist()}
+
+
+def compare_configurations(improvements: dict[str, Any], full: str, alpha: float = 0.05,
+                           alternative: str = "two-sided") -> dict[str, Any]:
+    """The paper's Table 1 form: each configuration's improvement over the planner, and the
+    full controller tested against each other one (its ablations), Holm-corrected as a family.
+
+    improvements: {configuration name: its improvement over the planner (mm; planner minus
+      policy), one value per unit, e.g. per slice (n,) or per print (n_draws, n_slices)}, every
+      array of one shape and paired by index (the same slices and flow-noise draws).
+    full: the name of the full controller. alternative: of the paired t-tests, "two-sided" (the
+      default) or "greater" (one-sided: the full controller improves more).
+
+    Returns {"full", "alpha", "alternative", "n", "rows": one per configuration in the given
+    order: {"name", "mean_mm", "std_mm" (ddof 1, over the units), "n"} and, for each other
+    than `full`: "difference_mm" (the full's mean improvement minus this one's), "t", "p",
+    "p_holm" and "reject" (at alpha, after Holm's correction over the m ablations)}.
+    """
+    if full not in improvements:
+        raise ValueError(f"full: {full!r} is not one of the configurations {list(improvements)}")
+    if alternative not in ("greater", "two-sided"):
+        raise ValueError(f"alternative must be 'greater' or 'two-sided', got {alternative!r}")
+    arrays = {name: np.asarray(v, np.float64).reshape(-1) for name, v in improvements.items()}
+    shapes = {name: np.shape(v) for name, v in improvements.items()}
+    if len(set(shapes.values())) != 1:
+        raise ValueError(f"every configuration needs one improvement per paired unit, of one shape; got {shapes}")
+    for name, a in arrays.items():
+        if a.size == 0 or not np.all(np.isfinite(a)):
+            raise ValueError(f"configuration {name!r}: its improvements must be finite and not empty")
+    rows, tests = [], []
+    for name, a in arrays.items():
+        row: dict[str, Any] = {"name": name, "n": int(a.size), "mean_mm": float(a.mean()),
+                               "std_mm": float(a.std(ddof=1)) if a.size >= 2 else float("nan")}
+        if name != full:
+            # both are planner minus policy over the same prints, so their difference is the
+            # ablation's average offset minus the full controller's (the planner's cancels)
+            t, p = _paired_t(arrays[full] - a, alternative)
+            row.update(difference_mm=float(arrays[full].mean() - a.mean()), t=t, p=p)
+            tests.append(row)
+        rows.append(row)
+    correction = holm([r["p"] for r in tests], alpha)
+    for r, p_adj, rej in zip(tests, correction["p_adjusted"], correction["reject"]):
+        r.update(p_holm=p_adj, reject=bool(rej))
+    return {"full": full, "alpha": float(alpha), "alternative": alternative, "n": int(arrays[full].size),
+            "m": correction["m"], "rows": rows}
+
+
+def _paired_t(d: np.ndarray, alternative: str) -> tuple[float, float]:
+    """(t, p) of the paired t-test of the differences `d` (mean > 0 for "greater"); NaN where
+    the test is undefined (n < 2 or every difference equal)."""
+    from scipy import stats
+
+    if d.size < 2 or np.ptp(d) == 0:
+        return float("nan"), float("nan")
+    r = stats.ttest_1samp(d, 0.0, alternative=alternative)
+    return float(r.statistic), float(r.pvalue)
