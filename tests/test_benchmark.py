@@ -147,6 +147,22 @@ def test_iqm_and_bootstrap_on_known_answers():
         suite_score(np.zeros((2, 3)), np.zeros((3, 2)))
 
 
+def test_the_reproduce_command_reads_back_through_the_shell():
+    """An --env value the shell would change (a JSON list: its quotes and brackets) is quoted."""
+    import shlex
+
+    from diwbench.benchmark.submission import reproduce_command
+    from diwbench.registry import parse_override
+
+    cmd = reproduce_command(["baseline"], "Outline-Noisy-v1", "abc", [0, 1, 2, 3, 4],
+                            {"hide_views": ["bed", "path"], "observe_action": True})
+    words = shlex.split(cmd)
+    assert words[:4] == ["diwbench", "evaluate", "--policy", "baseline"]
+    envs = [parse_override(words[i + 1]) for i, w in enumerate(words) if w == "--env"]
+    assert envs == [("hide_views", ["bed", "path"]), ("observe_action", True)]
+    assert "--env observe_action=true" in cmd  # plain values stay unquoted
+
+
 def test_deposition_errors_of_a_known_bead_and_their_spread():
     # a straight path along x at y = 3 mm; a target band 0.6 mm wide; the deposit 0.08 mm wider on the
     # left half, 0.08 mm narrower on the right half (whole pixel rows of 0.02 mm)
@@ -168,6 +184,20 @@ def test_deposition_errors_of_a_known_bead_and_their_spread():
     skewed = deposition.distribution(np.random.default_rng(0).exponential(50.0, 20000))
     assert skewed["std_um"] == pytest.approx(50.0, rel=0.05) and skewed["skewness"] == pytest.approx(2.0, rel=0.1)
     assert sum(skewed["counts"]) == 20000
+
+
+def test_deposition_distribution_of_a_known_sample():
+    # e = [0, 0, 0, 0, 10] um: mean 2, sample std sqrt(80 / 4) = sqrt(20); m2 = 16, m3 = 96, so
+    # g1 = 96 / 16^1.5 = 1.5 and the bias-corrected G1 = g1 sqrt(n (n - 1)) / (n - 2) = sqrt(5)
+    d = deposition.distribution([0.0, 0.0, 0.0, 0.0, 10.0])
+    assert d["n"] == 5 and d["mean_um"] == pytest.approx(2.0)
+    assert d["std_um"] == pytest.approx(np.sqrt(20.0)) and d["skewness"] == pytest.approx(np.sqrt(5.0))
+    assert d["under_share"] == 0.0 and d["over_share"] == pytest.approx(0.2)
+    edges = np.asarray(d["bin_edges_um"])
+    assert np.asarray(d["counts"])[np.searchsorted(edges, [0.0, 10.0], side="right") - 1].tolist() == [4, 1]
+    mirrored = deposition.distribution([-10.0, 0.0, 0.0, 0.0, 0.0, 900.0, np.nan])  # NaN dropped, 900 to the end bin
+    assert mirrored["n"] == 6 and mirrored["counts"][-1] == 1 and mirrored["under_share"] == pytest.approx(1 / 6)
+    assert np.isnan(deposition.distribution([3.0, 3.0, 3.0])["skewness"])  # no spread: undefined
 
 
 # a submission end to end ------------------------------------------------------------------------
