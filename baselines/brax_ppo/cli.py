@@ -69,7 +69,7 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
                         "planner's calibrated speed (default 1; in [0.5, 1.5])")
     parser.add_argument("--action-scale", type=floats, default=d.action_scale, metavar="S_SPEED,S_OFFSET",
                    help="reach of the policy's action per channel, in [0, 1] (default 1,1); 1,0: speed only, "
-                        "the offset stays on the planned path")
+                        "the offset stays on the planned path; 0,1: offset only, the speed stays the centre's")
     parser.add_argument("--env", type=env_override, action="append", default=[], metavar="KEY=VALUE",
                    help="an override for diwbench.make (JSON value), repeatable")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
