@@ -180,8 +180,8 @@ class PrintEnv(Env):
         first convolution over 3 channels) trains on every configuration, parameter for
         parameter, the channel indices that the bead read-out, the camera effects and the
         view-reading controllers use stay valid, and a policy bundle's observation_size holds
-        (the shape cannot tell the ablation, so a policy's `check_env` compares the option). Not with observe_bead when "bed" is
-        hidden: the read-out is taken from the bed channel.
+        (the shape cannot tell the ablation, so a policy's `check_env` compares the option).
+        Not with observe_bead when "bed" is hidden: the read-out is taken from the bed channel.
       std_weight: infill only, weight (mm^2 per mm) of the height-std term of the score.
       episode_limit: step limit suggested to training wrappers (`episode_length`).
       effects: physics the nominal step leaves out, {parameter: value} of
@@ -552,7 +552,8 @@ class PrintEnv(Env):
             "final_settle_s": self.final_settle_s, "episode_limit": self.episode_limit,
             "deposit_view": self.deposit_view, "observe_action": self.observe_action,
             "action_history": self.action_history, "observe_bead": self.observe_bead,
-            "bead_mask_overlap": self.bead_mask_overlap, "hide_views": list(self.hide_views), "effects": dict(self.effect_values),
+            "bead_mask_overlap": self.bead_mask_overlap, "hide_views": list(self.hide_views),
+            "effects": dict(self.effect_values),
         }
 
 
