@@ -106,6 +106,8 @@ def spec_folder(tmp_path, monkeypatch):
     ('[Bad-v0]\nbase = "Outline-v0"\neffects = { flow_gainn = 1.2 }\n',
      "[Bad-v0]: effects: unknown effect parameter 'flow_gainn'"),
     ('[Bad-v0]\nbase = "Outline-v0"\neffects = { flow_gain = 9.0 }\n', "[Bad-v0]: effects.flow_gain must be in [0.05, 5.0]"),
+    ('[Bad-v0]\nbase = "Outline-v0"\nhide_views = ["nozzle"]\n',
+     "[Bad-v0]: hide_views must be a list of view names from ['bed', 'target', 'path']"),
     ('[Outline-v0]\ntask = "outline"\n', "task id 'Outline-v0' is defined twice"),
 ])
 def test_a_broken_spec_fails_alone_and_by_name(spec_folder, capsys, toml, message):
@@ -160,6 +162,7 @@ def test_a_spec_file_that_is_not_toml_is_reported_and_the_rest_work(spec_folder,
     ({"episode_limit": "10"}, "override episode_limit must be an integer"),
     ({"pool_size": 1.5}, "override pool_size must be an integer"),
     ({"observe_bead": 1}, "override observe_bead must be true or false"),
+    ({"hide_views": "bed"}, r"override hide_views must be a list of view names from \['bed', 'target', 'path'\]"),
     ({"effects": {"ooze_mm3": "x"}}, "override effects.ooze_mm3 must be a finite number"),
 ])
 def test_overrides_of_the_wrong_type_are_refused_by_name(override, message):
