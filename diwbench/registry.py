@@ -26,7 +26,7 @@ SPEC_KEYS = (
     "task", "description", "base", "sim", "material", "noise", "dataset", "split", "dataset_kwargs",
     "flow_mm3_s", "planned_speed_mm_s", "travel_substeps", "final_settle_s",
     "coverage_threshold_mm", "height_scale_mm", "deposit_view", "observe_action", "action_history", "observe_bead", "bead_mask_overlap", "std_weight",
-    "episode_limit", "effects", "score", "reference",
+    "reward", "episode_limit", "effects", "score", "reference",
 )
 """Keys a task spec (and an override of `make`) may set."""
 NOT_ENV_KEYS = ("score", "reference")
@@ -34,7 +34,8 @@ NOT_ENV_KEYS = ("score", "reference")
 OBSERVATION_KEYS = ("deposit_view", "height_scale_mm", "observe_action", "action_history", "observe_bead",
                     "bead_mask_overlap")
 """The overrides that change only what a policy observes: the ones a leaderboard submission may
-set (every other key would change the task it is scored on)."""
+set (every other key would change the task it is scored on). `reward` is not one: a reward form
+changes the task a policy is trained on (`--env reward=immediate`), not what it observes."""
 
 _SIM_FIELDS = tuple(f.name for f in dataclasses.fields(SimConfig))
 
@@ -45,7 +46,7 @@ SPEC_TYPES = {
     "planned_speed_mm_s": _NUMBER, "travel_substeps": _INT, "final_settle_s": _NUMBER,
     "coverage_threshold_mm": _NUMBER, "height_scale_mm": _NUMBER, "deposit_view": _STR, "observe_action": _BOOL,
     "action_history": _INT, "observe_bead": _BOOL, "bead_mask_overlap": _BOOL, "std_weight": _NUMBER,
-    "episode_limit": _INT, "effects": _TABLE, "score": _STR, "reference": _TABLE,
+    "reward": _STR, "episode_limit": _INT, "effects": _TABLE, "score": _STR, "reference": _TABLE,
 }
 """What each spec key takes (a spec's value and an override of `make` alike)."""
 _NULLABLE = ("flow_mm3_s",)
@@ -80,6 +81,13 @@ def check_spec_value(key: str, value: Any, *, nullable: bool = False) -> str | N
                 inner = _type_error(v, _SIM_TYPES[field])
                 if inner:
                     return f"sim.{field} {inner}"
+        if problem is None and key == "reward":
+            from diwbench.envs.reward import check_reward_form  # the env's own check
+
+            try:
+                check_reward_form(value)
+            except ValueError as exc:
+                return str(exc)
         if problem is None and key == "effects":
             from diwbench.envs.effects import check_effects  # names, numbers, ranges, as the env checks them
 

@@ -106,6 +106,9 @@ def spec_folder(tmp_path, monkeypatch):
     ('[Bad-v0]\nbase = "Outline-v0"\neffects = { flow_gainn = 1.2 }\n',
      "[Bad-v0]: effects: unknown effect parameter 'flow_gainn'"),
     ('[Bad-v0]\nbase = "Outline-v0"\neffects = { flow_gain = 9.0 }\n', "[Bad-v0]: effects.flow_gain must be in [0.05, 5.0]"),
+    ('[Bad-v0]\nbase = "Outline-v0"\nreward = "late"\n',
+     "[Bad-v0]: reward must be one of ['privileged', 'immediate', 'delayed'], got 'late'"),
+    ('[Bad-v0]\nbase = "Outline-v0"\nreward = 1\n', "[Bad-v0]: reward must be a string, got 1"),
     ('[Outline-v0]\ntask = "outline"\n', "task id 'Outline-v0' is defined twice"),
 ])
 def test_a_broken_spec_fails_alone_and_by_name(spec_folder, capsys, toml, message):

@@ -22,9 +22,12 @@ Observation: {"pixels/view": (84, 84, 3)} in-situ view (diwbench.envs.observatio
   planned speed's action and offset 0); with `observe_bead`, "state" also holds (after the
   actions, if any) the bead read across the planned path at 12 distances behind the nozzle,
   relative to the planned bead (diwbench.envs.bead_profile).
-Reward: the change of the privileged whole-bed score (diwbench.envs.reward) of the deposit
-  (heightfield + particles still moving) divided by one step's bead area (w * 0.315 mm^2), so
-  one step of perfectly placed bead earns about 1.
+Reward: by default (`reward="privileged"`) the change of the whole-bed score
+  (diwbench.envs.reward) of the deposit (heightfield + particles still moving) divided by one
+  step's bead area (w * 0.315 mm^2), so one step of perfectly placed bead earns about 1; with
+  `reward="immediate"` the change of the score of the bed inside the camera's view after the
+  step only; with `reward="delayed"` the episode's final score, once, at its last step
+  (`diwbench.envs.reward.REWARD_FORMS`). The state's `score` is the whole-bed score in every form.
 Metrics: average_offset_mm, under_mm, over_mm (diwbench.envs.metrics), height_std_um,
   progress (fraction of the route's arc length), flow_factor.
 
@@ -53,7 +56,15 @@ from diwbench.envs import effects as effects_lib
 from diwbench.envs import metrics as metrics_lib
 from diwbench.envs import reward as reward_lib
 from diwbench.envs import route as route_lib
-from diwbench.envs.observation import MASK_FRACTION, PIXELS_KEY, STATE_KEY, VIEW_PIXELS, mask_bounds, pixels_observation
+from diwbench.envs.observation import (
+    MASK_FRACTION,
+    PIXELS_KEY,
+    STATE_KEY,
+    VIEW_MM,
+    VIEW_PIXELS,
+    mask_bounds,
+    pixels_observation,
+)
 from diwbench.sim import gantry
 from diwbench.sim.config import SimConfig, _check_int
 from diwbench.sim.materials import _check_range
@@ -163,6 +174,9 @@ class PrintEnv(Env):
         back: `bead_profile.overlapped_points`, from the plan), whose read-out holds that
         material too; a controller then knows the read is not this bead's.
       std_weight: infill only, weight (mm^2 per mm) of the height-std term of the score.
+      reward: the reward form, "privileged" (the default), "immediate" or "delayed"
+        (`diwbench.envs.reward.REWARD_FORMS`; the module docstring). It changes the reward
+        only: observations, metrics and the state's whole-bed `score` are the same in all three.
       episode_limit: step limit suggested to training wrappers (`episode_length`).
       effects: physics the nominal step leaves out, {parameter: value} of
         `diwbench.envs.effects.PARAMS` (e.g. {"flow_gain": 1.2, "pressure_lag_s": 0.8});
@@ -194,6 +208,7 @@ class PrintEnv(Env):
         observe_bead: bool = False,
         bead_mask_overlap: bool = False,
         std_weight: float = 100.0,
+        reward: str = "privileged",
         episode_limit: int = 1000,
         effects: dict | None = None,
         task_id: str = "",
@@ -235,6 +250,7 @@ class PrintEnv(Env):
             raise ValueError("bead_mask_overlap masks the observe_bead read-out: it needs observe_bead=true")
         self.bead_mask_overlap = bead_mask_overlap
         self.std_weight = _number("std_weight", std_weight, 0.0, 1e6, "mm^2/mm")
+        self.reward_form = reward_lib.check_reward_form(reward)
         self.episode_limit = _integer("episode_limit", episode_limit, 1, 1_000_000)
         self.effect_values = effects_lib.check_effects(effects)
         self.effects = effects_lib.Effects.from_values(self.effect_values) if self.effect_values else None
@@ -397,7 +413,14 @@ class PrintEnv(Env):
                 heightfield=effects_lib.evaporate(fx, sim_state.heightfield, sim_state.time - ps.sim.time))
 
         deposit, C, T, score = self._deposit_and_score(sim_state, route)
-        reward = jnp.where(finished, 0.0, (score - ps.score) * self.reward_scale)
+        if self.reward_form == "privileged":
+            reward = jnp.where(finished, 0.0, (score - ps.score) * self.reward_scale)
+        elif self.reward_form == "immediate":
+            reward = jnp.where(finished, 0.0, self._immediate_gain(ps, route, adv, target, deposit, C, T))
+        else:  # delayed: the episode's score (reset scores 0), once, at its end
+            steps = ps.steps + 1
+            last = ~finished & ((path_done & (steps <= self.episode_limit)) | (steps == self.episode_limit))
+            reward = jnp.where(last, score * self.reward_scale, 0.0)
         s_after = jnp.where(finished, ps.s, s_next)
         new_ps = ps.replace(
             sim=sim_state, s=s_after, offset=jnp.where(travel, 0.0, offset),
@@ -441,6 +464,21 @@ class PrintEnv(Env):
         deposit = self.sim.deposit(sim_state)
         C, T = self._coverage(deposit), self._target(route)
         return deposit, C, T, self._score(deposit, C, T)
+
+    def _immediate_gain(self, ps: PrintState, route, adv, target, deposit, C, T):
+        """The immediate reward of a step: the change of the score of the bed inside the view
+        window W (`reward.view_window`: the camera's 3.5 mm square, the nozzle's masked centre
+        included, at the end of the step's printing move `target`, turned along the segment just
+        printed), from the deposit before the step to `deposit` (R, R) mm after it, over one
+        step's bead area. Material moving outside W is not scored."""
+        cfg = self.sim.config
+        _, d = route_lib.point_at(route, adv.s_new)
+        window = reward_lib.view_window(cfg.bed_cells, cfg.bed_size_mm, target[:2], jnp.arctan2(d[1], d[0]), VIEW_MM)
+        before = self.sim.deposit(ps.sim)
+        T_w = T * window
+        new = self._score(deposit, C * window, T_w)
+        old = self._score(before, self._coverage(before) * window, T_w)
+        return (new - old) * self.reward_scale
 
     def _coverage(self, deposit):
         return reward_lib.coverage(deposit, self.coverage_threshold_mm)
@@ -526,6 +564,7 @@ class PrintEnv(Env):
             "deposit_view": self.deposit_view, "observe_action": self.observe_action,
             "action_history": self.action_history, "observe_bead": self.observe_bead,
             "bead_mask_overlap": self.bead_mask_overlap, "effects": dict(self.effect_values),
+            "reward": self.reward_form, "std_weight": self.std_weight,
         }
 
 
