@@ -332,6 +332,21 @@ def test_cli_train_is_the_default_subcommand():
     assert e.command == "eval" and e.checkpoint == "d" and e.json == "o.json"
 
 
+def test_train_takes_a_reward_form_and_an_ink_as_env_overrides(tmp_path, capsys):
+    """The studies' training commands: `--env reward=FORM` reaches the env (a wrong form is
+    refused by name before any training), an ink is a task of its own or `--env material=INK`."""
+    _, a = ppo_cli.parse_args(["--task", "Outline-Noisy-Low-v1", "--env", "reward=immediate", "--env",
+                               "std_weight=300"])
+    assert a.task == "Outline-Noisy-Low-v1" and dict(a.env) == {"reward": "immediate", "std_weight": 300}
+    for form in ("privileged", "immediate", "delayed"):
+        env = ppo_train.make_env("Outline-Tiny-v0", reward=form, material="high")
+        assert env.reward_form == form and env.sim.config.material.name == "high" and env.split == "train"
+    code = ppo_cli.main(["--task", "Outline-Tiny-v0", "--env", "reward=late", "--out", str(tmp_path / "run"),
+                         "--no-progress"])
+    assert code == 2 and "override reward must be one of ['privileged', 'immediate', 'delayed']" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
 # end to end on Outline-Tiny-v0 -----------------------------------------------------------------
 
 TINY = dict(
