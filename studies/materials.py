@@ -12,9 +12,11 @@ and writes the table: per cell the policy's mean average offset, its score again
 from one that lays too much. A checkpoint is printed with the observation options it was trained
 with, and never with its training ink: the column sets the ink.
 
+`--family outline-tiny` takes the CPU-sized counterparts (Outline-Tiny-Noisy-Low-v0, ...), a
+smoke run once their planners are calibrated (`diwbench calibrate --task
+Outline-Tiny-Noisy-Low-v0 Outline-Tiny-Noisy-High-v0 --out FILE`, DIWBENCH_CALIBRATION=FILE).
 `--task T --materials low,medium,high` prints one task with each ink instead (columns
-`T material=low`, ...): a quick look on the CPU-sized task, given calibrations for its inks
-(`diwbench calibrate --task ... --out FILE`, DIWBENCH_CALIBRATION=FILE).
+`T material=low`, ...).
 
 Run it from the repository's root (`studies/` is not installed with the package).
 """
@@ -26,17 +28,21 @@ import os
 import sys
 
 
-def build_parser(prog: str = "python -m studies.materials", doc: str = __doc__) -> argparse.ArgumentParser:
+def build_parser(prog: str = "python -m studies.materials", doc: str = __doc__,
+                 family: bool = True) -> argparse.ArgumentParser:
+    """The study's options; `family` adds --family (the materials study's choice of tasks)."""
     from diwbench.cli.arguments import env_override, ints, positive_int
     from diwbench.jsonio import add_json_argument
 
     p = argparse.ArgumentParser(prog=prog, description=doc.split("\n\n")[0])
     p.add_argument("--policy", action="append", required=True, metavar="POLICY",
                    help="a row: a run directory, a policy bundle or a built-in controller (repeatable)")
-    p.add_argument("--family", default="outline", choices=["outline", "infill"],
-                   help="the three inks' tasks of this family (default outline), unless --task is given")
+    if family:
+        p.add_argument("--family", default="outline", choices=["outline", "infill", "outline-tiny"],
+                       help="the three inks' tasks of this family (default outline; outline-tiny: the CPU-sized "
+                            "ones), unless --task is given")
     p.add_argument("--task", action="append", default=None, metavar="TASK",
-                   help="a column: a task id (repeatable; replaces --family)")
+                   help="a column: a task id (repeatable)" + ("; replaces --family" if family else ""))
     p.add_argument("--materials", default=None, metavar="INK,INK,...",
                    help="with one --task: print it with each of these inks (low, medium, high)")
     p.add_argument("--split", default="heldout", help="heldout (default), train or all")
@@ -52,12 +58,13 @@ def build_parser(prog: str = "python -m studies.materials", doc: str = __doc__) 
     return p
 
 
-def columns(args: argparse.Namespace) -> tuple[list[str], list[dict] | None]:
-    """(task ids, per-column overrides or None) that the arguments name."""
+def columns(args: argparse.Namespace, default_tasks: list[str] | None = None) -> tuple[list[str], list[dict] | None]:
+    """(task ids, per-column overrides or None) that the arguments name; without --task, those
+    of --family, or `default_tasks` where the command has no --family."""
     from diwbench.evaluation.transfer import MATERIAL_TASKS
 
     if args.materials is None:
-        return list(args.task or MATERIAL_TASKS[args.family]), None
+        return list(args.task or default_tasks or MATERIAL_TASKS[args.family]), None
     if not args.task or len(args.task) != 1:
         raise ValueError("--materials prints one task with each ink: give exactly one --task")
     inks = [m.strip() for m in args.materials.split(",") if m.strip()]
@@ -71,12 +78,10 @@ def main(argv: list[str] | None = None, prog: str = "python -m studies.materials
     from diwbench.evaluation.transfer import markdown, transfer_table
     from diwbench.jsonio import emit_json
 
-    args = build_parser(prog, doc).parse_args(argv)
-    if default_tasks is not None and args.task is None and args.materials is None:
-        args.task = list(default_tasks)
+    args = build_parser(prog, doc, family=default_tasks is None).parse_args(argv)
     console = Console(stderr=True)
     try:
-        tasks, overrides = columns(args)
+        tasks, overrides = columns(args, default_tasks)
         table = transfer_table(args.policy, tasks, column_overrides=overrides, split=args.split,
                                max_slices=args.slices, draws=args.draws, max_steps=args.max_steps,
                                env_overrides=dict(args.env) if args.env is not None else None, console=console,

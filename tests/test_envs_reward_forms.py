@@ -157,7 +157,9 @@ def test_the_immediate_reward_scores_the_bed_inside_the_view_after_the_step():
     # the whole bed changes outside the view (the ring's start, spreading, the final settle)
     p = priv["reward"][1:PATH_STEPS + 1]
     assert np.median(np.abs(r[:PATH_STEPS] - p)) < 0.1 and not np.allclose(r[:PATH_STEPS], p, atol=1e-3)
-    np.testing.assert_array_equal(run["score"], priv["score"])  # the state's score stays the whole bed's
+    for k in run:  # the state's score stays the whole bed's; the print, views and metrics are the same
+        if k != "reward":
+            np.testing.assert_array_equal(run[k], priv[k], err_msg=k)
 
 
 @pytest.mark.slow

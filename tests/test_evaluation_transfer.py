@@ -1,7 +1,7 @@
 """The transfer table of the materials and reward studies (diwbench.evaluation.transfer,
 studies/materials.py, studies/rewards.py): the three inks' tasks, which overrides a policy
 brings to another ink, the markdown, and (slow) a 3 x 3 table of built-in controllers on the
-CPU-sized task printed with each ink."""
+CPU-sized inks' tasks."""
 
 from __future__ import annotations
 
@@ -22,7 +22,9 @@ INKS = ("low", "medium", "high")
 def test_the_three_inks_tasks_differ_in_their_ink_alone(family):
     specs = [spec(t) for t in MATERIAL_TASKS[family]]
     assert [s.get("material", "medium") for s in specs] == list(INKS)
-    assert all(s["task"] == family and s["noise"] == 1.72 and s["score"] == "average_offset_mm" for s in specs)
+    assert all(s["task"] == family.split("-")[0] and s["noise"] > 0 for s in specs)
+    if family != "outline-tiny":  # the leaderboard's tasks
+        assert all(s["noise"] == 1.72 and s["score"] == "average_offset_mm" for s in specs)
     rest = [{k: v for k, v in s.items() if k not in ("id", "description", "material")} for s in specs]
     assert rest[0] == rest[1] == rest[2]
 
@@ -73,9 +75,22 @@ def test_the_study_commands_refuse_bad_columns(capsys):
     assert "unknown task id 'Nope-v9'" in capsys.readouterr().err
 
 
+def test_the_materials_columns_are_the_inks_tasks_or_one_task_with_each_ink():
+    from studies import materials
+
+    def cols(*argv):
+        return materials.columns(materials.build_parser().parse_args(["--policy", "baseline", *argv]))
+
+    assert cols() == (list(MATERIAL_TASKS["outline"]), None)
+    assert cols("--family", "outline-tiny") == (list(MATERIAL_TASKS["outline-tiny"]), None)
+    assert cols("--task", "A-v0", "--task", "B-v0") == (["A-v0", "B-v0"], None)
+    assert cols("--task", "A-v0", "--materials", "low,high") == (["A-v0"] * 2, [{"material": "low"}, {"material": "high"}])
+    assert [spec(t).get("material", "medium") for t in MATERIAL_TASKS["outline-tiny"]] == list(INKS)
+
+
 @pytest.fixture
 def tiny_ink_calibrations(tmp_path, monkeypatch):
-    """Planner calibrations for the tiny task's low and high inks (the shipped file has its
+    """Planner calibrations for the tiny low and high inks' tasks (the shipped file has the
     medium ink's): stand-ins at the medium ink's speed, enough for the planner and the
     width-feedback law to print (what is tested is the table, not the calibration)."""
     from diwbench.control import calibration
@@ -83,10 +98,8 @@ def tiny_ink_calibrations(tmp_path, monkeypatch):
     monkeypatch.delenv(calibration.ENV_VAR, raising=False)
     speed = calibration.speed_for(diwbench.make(TINY))
     records = {}
-    for ink in ("low", "high"):
-        env = diwbench.make(TINY, material=ink)
-        records[f"stand-in-{ink}"] = {"task_id": f"stand-in-{ink}", "speed_mm_s": speed,
-                                      "signature": calibration.signature(env)}
+    for task in (MATERIAL_TASKS["outline-tiny"][0], MATERIAL_TASKS["outline-tiny"][2]):
+        records[task] = {"task_id": task, "speed_mm_s": speed, "signature": calibration.signature(diwbench.make(task))}
     path = tmp_path / "calibration.json"
     path.write_text(json.dumps(records))
     monkeypatch.setenv(calibration.ENV_VAR, str(path))
@@ -100,11 +113,11 @@ def test_a_three_by_three_table_of_built_in_controllers_on_the_three_inks(tiny_i
     out, md = tmp_path / "t.json", tmp_path / "t.md"
     policies = ["baseline", "width-feedback", "constant:2.0,0"]
     argv = [a for p in policies for a in ("--policy", p)]
-    assert materials.main([*argv, "--task", TINY, "--materials", ",".join(INKS), "--split", "all", "--slices", "1",
+    assert materials.main([*argv, "--family", "outline-tiny", "--split", "all", "--slices", "1",
                            "--json", str(out), "--md", str(md), "--no-progress"]) == 0
     table = json.loads(out.read_text())
     assert [c["material"] for c in table["columns"]] == list(INKS)
-    assert [c["label"] for c in table["columns"]] == [f"{TINY} material={m}" for m in INKS]
+    assert [c["label"] for c in table["columns"]] == list(MATERIAL_TASKS["outline-tiny"])
     assert [p["name"] for p in table["policies"]] == policies and len(table["cells"]) == 3
     assert all(len(row) == 3 for row in table["cells"]) and table["n_slices"] == 1
     for j in range(3):

@@ -32,9 +32,11 @@ import numpy as np
 MATERIAL_TASKS = {
     "outline": ("Outline-Noisy-Low-v1", "Outline-Noisy-v1", "Outline-Noisy-High-v1"),
     "infill": ("Infill-Noisy-Low-v1", "Infill-Noisy-v1", "Infill-Noisy-High-v1"),
+    "outline-tiny": ("Outline-Tiny-Noisy-Low-v0", "Outline-Tiny-Noisy-v0", "Outline-Tiny-Noisy-High-v0"),
 }
 """The three inks' tasks, thinnest first (low-viscosity ink, medium, high-viscosity paste): the
-leaderboard's noisy tasks (flow noise 1.72) with each ink, tasks/*.toml."""
+leaderboard's noisy tasks (flow noise 1.72) with each ink, tasks/*.toml; "outline-tiny": their
+CPU-sized counterparts (for smoke runs; calibrate their planner first, tasks/outline.toml)."""
 REFERENCE = "baseline"
 """The reference of every cell: the column task's calibrated path planner."""
 _PER_PRINT = ("average_offset_mm", "under_mm", "over_mm", "height_std_um", "score", "steps", "done")
@@ -77,7 +79,9 @@ def transfer_table(policies: Sequence[str], tasks: Sequence[str], *, column_over
 
     Returns {"columns": [...], "policies": [...], "cells": [[cell of policy i on column j]],
     "split", "draws", "n_slices", "device", "wall_s"}; a cell holds "average_offset"
-    (`stats.suite_score` of the planner's and the policy's offsets), "under_mm", "over_mm",
+    (`stats.suite_score` of the planner's and the policy's offsets; the cells of one column share
+    the planner's prints, so the difference of two rows' "per_slice_improvement" is the paired
+    per-slice difference of the two policies' offsets), "under_mm", "over_mm",
     "whole_bed_score" (reward units) and "steps" as {"reference", "policy"} means,
     "finished" (fraction of the policy's prints that ended their path), "height_std_um" for
     infill, and the overrides used and dropped."""
@@ -147,9 +151,7 @@ def transfer_table(policies: Sequence[str], tasks: Sequence[str], *, column_over
                 cell: dict[str, Any] = {
                     "policy": p, "column": labels[j], "task": task, "column_overrides": col,
                     "env_overrides": kept, "dropped_overrides": over[p][1],
-                    "average_offset": {k_: v for k_, v in suite_score(grid("average_offset_mm", 0),
-                                                                       grid("average_offset_mm", g)).items()
-                                       if k_ != "per_slice_improvement"},
+                    "average_offset": suite_score(grid("average_offset_mm", 0), grid("average_offset_mm", g)),
                     **{m: {"reference": ref[m], "policy": pol[m]} for m in ("under_mm", "over_mm", "steps")},
                     "whole_bed_score": {"reference": ref["score"], "policy": pol["score"]},
                     "finished": pol["done"],
