@@ -9,6 +9,7 @@ still). Each form's env compiles its own step (~30 s on the CPU), so those tests
 from __future__ import annotations
 
 import functools
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -87,6 +88,31 @@ def test_view_window_is_the_turned_view_square():
     assert w0.sum() == len(cols) ** 2 and np.allclose(c[cols].mean(), 3.0) and len(cols) == 16
     with pytest.raises(ValueError, match="view_mm"):
         reward_lib.view_window(R, L, jnp.zeros(2), 0.0, 0.0)
+
+
+def test_the_immediate_window_turns_with_the_segment_just_printed():
+    """A diagonal route: a 3 x 3 px blob near a corner of the turned view counts, a 2 x 2 px blob
+    near a corner of the unturned square does not."""
+    from tests.route_helpers import polyline_route
+
+    env = diwbench.make(TASK, reward="immediate")
+    cfg = env.sim.config
+    px = cfg.bed_size_mm / cfg.bed_cells
+    route = polyline_route([[1.0, 1.0], [5.0, 5.0]])
+    # the state before the step: an empty bed (all the gain reads of it is its simulator state)
+    ps = SimpleNamespace(sim=env.sim._init(jax.random.PRNGKey(0), jnp.array([1.0, 1.0, cfg.print_height_mm])))
+    adv = route_lib.advance(route, jnp.float32(2.0), 0.315, 0.0)
+    target = jnp.concatenate([adv.xy, jnp.array([cfg.print_height_mm])])
+    centre, r = np.asarray(adv.xy), np.sqrt(0.5)
+    deposit = np.zeros((cfg.bed_cells, cfg.bed_cells), np.float32)
+    for (u, v), n in (((-1.6, 1.6), 3), ((2.4, 0.0), 2)):  # view coordinates (mm): along, left of travel
+        x, y = centre + u * np.array([r, r]) + v * np.array([-r, r])
+        ix, iy = int(x / px), int(y / px)
+        deposit[iy:iy + n, ix:ix + n] = 0.1
+    C = reward_lib.coverage(deposit, env.coverage_threshold_mm)
+    T = jnp.ones_like(C)
+    gain = env._immediate_gain(ps, route, adv, target, jnp.asarray(deposit), C, T)
+    np.testing.assert_allclose(gain, 9 * px * px * env.reward_scale, rtol=1e-5)
 
 
 # ---- the forms on a print: slow -------------------------------------------------------------------
