@@ -108,6 +108,9 @@ def spec_folder(tmp_path, monkeypatch):
     ('[Bad-v0]\nbase = "Outline-v0"\neffects = { flow_gain = 9.0 }\n', "[Bad-v0]: effects.flow_gain must be in [0.05, 5.0]"),
     ('[Bad-v0]\nbase = "Outline-v0"\nhide_views = ["nozzle"]\n',
      "[Bad-v0]: hide_views must be a list of view names from ['bed', 'target', 'path']"),
+    ('[Bad-v0]\nbase = "Outline-v0"\nreward = "late"\n',
+     "[Bad-v0]: reward must be one of ['privileged', 'immediate', 'delayed'], got 'late'"),
+    ('[Bad-v0]\nbase = "Outline-v0"\nreward = 1\n', "[Bad-v0]: reward must be a string, got 1"),
     ('[Outline-v0]\ntask = "outline"\n', "task id 'Outline-v0' is defined twice"),
 ])
 def test_a_broken_spec_fails_alone_and_by_name(spec_folder, capsys, toml, message):
