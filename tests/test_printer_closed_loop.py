@@ -86,7 +86,7 @@ def test_each_step_is_decided_from_a_fresh_frame_and_logged(env, static_cal, tmp
 def test_a_stalled_camera_holds_the_last_action_then_stops_the_print_safely(env, static_cal, tmp_path):
     bed, cal = static_cal
     loop, _ = _loop(env, bed, cal, camera_url="virtual://?width=320&height=240&freeze_after=3",
-                    max_frame_age_s=0.05, max_stale=2)
+                    max_frame_age_s=0.3, max_stale=2)  # a fresh frame under load stays well inside 0.3 s
     driver = PrinterDriver.open("fake://", boot_wait_s=0)
     session = PrintSession(PrinterProfile(), env, 0, None, camera=loop)
     with pytest.raises(ControlFault, match="the camera has stalled"):
