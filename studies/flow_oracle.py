@@ -1,13 +1,6 @@
-"""A privileged reference for the speed channel: the speed set from the flow-noise factor of the
-coming step, which the simulator knows and no observation shows.
-
-    v = speed_mm_s * factor,   offset 0                                           (mm/s)
-
-where factor is the flow multiplier that the env's noise model gives this step's 0.315 mm. The
-bead's volume per mm is then the noise-free one at `speed_mm_s`: the noise is cancelled
-exactly, ahead of time. A controller that sees only the view can at best infer the factor from
-beads already laid, so this bounds what speed feedback on flow noise can gain on a task. It
-is a diagnostic of the simulator, not a controller for a printer.
+"""The privileged flow oracle (`diwbench.control.flow_oracle`: the speed set from the flow-noise
+factor of the coming step, which no observation shows) against the path planner, as a study of
+how much speed feedback on flow noise can gain on a task.
 
     python -m studies.flow_oracle --task Outline-Noisy-v0 --speed 1.27 --json out.json --png out.png
     python -m studies.flow_oracle --task Outline-Noisy-v0 --speeds 1.1,1.2,1.27,1.35,1.45 --png sweep.png

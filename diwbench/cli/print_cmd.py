@@ -26,18 +26,8 @@ from __future__ import annotations
 import argparse
 import os
 
-from diwbench.cli.arguments import positive_float, positive_int
+from diwbench.cli.arguments import nonnegative_int, positive_float, positive_int
 from diwbench.jsonio import add_json_argument, emit_json
-
-
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {value}")
-    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -61,11 +51,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate-hz", type=positive_float, default=8.0, help="the control rate (default 8 Hz)")
     parser.add_argument("--max-frame-age-ms", type=positive_float, default=None,
                         help="a frame older than this is stale (default: one control period)")
-    parser.add_argument("--max-stale", type=_count, default=3,
+    parser.add_argument("--max-stale", type=nonnegative_int, default=3,
                         help="held steps (no fresh frame) in a row before the print stops (default 3)")
-    parser.add_argument("--max-missed", type=_count, default=5,
+    parser.add_argument("--max-missed", type=nonnegative_int, default=5,
                         help="missed deadlines in a row before the print stops (default 5)")
-    parser.add_argument("--frames-every", type=_count, default=1,
+    parser.add_argument("--frames-every", type=nonnegative_int, default=1,
                         help="log the raw camera frame and the bed image every N steps (0: none; default 1)")
     parser.add_argument("--max-steps", type=positive_int, default=None,
                         help="step limit, >= 1 (default: the task's episode_limit)")
