@@ -19,8 +19,9 @@ Renderers share one interface, `render(height_mm, pattern) -> (H, W, 3) uint8 BG
   height moves no pixel (the parallax of a 0.2 mm bead seen from 60 mm is under 0.01 mm at
   these tilts), so the camera-to-bed mapping stays a homography, as on a real printer.
 - A renderer on MuJoCo's own `mujoco.Renderer` (the heightfield as an hfield geom under the
-  scene's lights) would take the same place where an OpenGL backend exists (MUJOCO_GL=egl or
-  osmesa); it is not part of the project yet, as the machines it is tested on have none.
+  scene's lights) is to take the same place where an OpenGL backend exists (MUJOCO_GL=egl or
+  osmesa); it is not built yet: the ink's optical density, which the thickness reading relies
+  on, needs a texture that follows the heightfield, which a plain hfield geom does not give.
 
 The camera's intrinsics (`intrinsics()`) are known exactly, so a test can calibrate it with or
 without them. Faults for tests, as options of a `virtual://` camera URL: `freeze_after=N` (from
