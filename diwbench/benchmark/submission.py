@@ -161,6 +161,7 @@ def evaluate_group(policies: Sequence[str], task: str, suite: str, draws: Sequen
             if observed.setdefault(k, v) != v:
                 raise ValueError(f"the policies need different values of the env's {k!r} ({observed[k]!r}, {v!r}): "
                                  f"evaluate them in separate groups")
+    code = code_version()  # read before the run: the checkout may move on while it prints
     t_build = time.perf_counter()
     env, check = suite_env(task, suite_obj, data_dir, observed)
     build_s = time.perf_counter() - t_build
@@ -192,7 +193,7 @@ def evaluate_group(policies: Sequence[str], task: str, suite: str, draws: Sequen
         "suite": {"id": suite_obj.id, "name": suite_obj.name, "version": suite_obj.version,
                   "content_hash": suite_obj.content_hash, "built_hash": check["content_hash"],
                   "matches_manifest": check["matches_manifest"], "n_slices": n, "complete": n == env.n_slices},
-        "draws": draws, "code": code_version(), "device": _device(),
+        "draws": draws, "code": code, "device": _device(),
         "date": datetime.date.today().isoformat(), "wall_s": wall, "build_s": build_s,
         "batch": {"policies": [REFERENCE, *policies], "envs": groups * per},
         "command": reproduce_command(policies, task, str(suite), draws, observed if env_overrides else None,
