@@ -34,6 +34,8 @@ CASES = [
     (["run", "--task", T, "--policy", "constant:fast"], "constant:fast"),
     (["run", "--task", T, "--policy", "/no/such/dir"], "/no/such/dir"),
     (["run", "--task", T, "--policy", "width-feedback:abc"], "width-feedback:abc"),
+    (["run", "--task", T, "--policy", "planner:2"], "planner takes no arguments; expected baseline"),
+    (["run", "--task", T, "--policy", "flow-oracle:x"], "expected flow-oracle:SPEED_MM_S"),
     (["run", "--task", T, "--policy", "nonsense"], "nonsense"), (["run", "--task", T, "--split", "weird"], "split"),
     (["run", "--task", T, "--video", "out.avi"], "--video"), (["run", "--task", T, "--log", "out.txt"], "--log"),
     (["run", "--task", T, "--log", "{tmp}/text.mcap"], "text.mcap: a file exists there already"),

@@ -249,3 +249,12 @@ def test_tools_make_the_env_that_a_controller_needs():
     assert env_overrides_for(["baseline", "constant:1.0,0"]) == {}
     with pytest.raises(ValueError, match="width-integral:GAIN"):
         parse_policy("width-integral:x", None)
+
+
+def test_the_builtin_table_is_what_the_tools_read():
+    from diwbench.control.spec import BUILTINS, POLICY_HELP, is_factory
+
+    assert all(b.form in POLICY_HELP for b in BUILTINS)
+    assert is_factory("mypkg.ctrl:make") and not any(is_factory(f"{n}:x") for b in BUILTINS for n in b.names)
+    with pytest.raises(ValueError, match="takes no arguments"):
+        parse_policy("baseline:1", None)

@@ -31,21 +31,15 @@ from __future__ import annotations
 
 import os
 import re
+from dataclasses import dataclass
 from typing import Any, Callable
 
-POLICY_HELP = ("baseline | constant:SPEED,OFFSET | width-feedback[:GAIN] | width-integral[:GAIN] "
-               "| width-integral-path[:GAIN] | flow-estimate[:GAIN] | flow-oracle[:SPEED] | CHECKPOINT_DIR "
-               "| POLICY_BUNDLE | package.module:factory")
 _FACTORY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za-z_][A-Za-z0-9_]*")
-
-
-_BUILTIN_NAMES = ("baseline", "planner", "constant", "width-feedback", "width-integral", "width-integral-path",
-                  "flow-estimate", "flow-oracle")
 
 
 def is_factory(text: str) -> bool:
     """True if the POLICY string has the form package.module:factory (a user's controller)."""
-    builtin = text.split(":")[0] in _BUILTIN_NAMES  # "constant:fast" is a bad constant, not a module
+    builtin = _builtin(text) is not None  # "constant:fast" is a bad constant, not a module
     return bool(_FACTORY.fullmatch(text)) and not builtin and not os.path.exists(text)
 
 
@@ -89,14 +83,10 @@ def needed_overrides(policies: list[str]) -> dict[str, Any]:
     width feedback reads the observed last action: observe_action=True; the flow estimate its
     `ENV_OVERRIDES`)."""
     out = {}
-    if any(_is_named(p, "width-integral") for p in policies):
-        out["observe_action"] = True
-    if any(_is_named(p, "width-integral-path") for p in policies):
-        out.update(observe_action=True, observe_bead=True)
-    if any(_is_named(p, "flow-estimate") for p in policies):
-        from diwbench.control.flow_estimate import ENV_OVERRIDES
-
-        out.update(ENV_OVERRIDES)
+    for p in policies:
+        b = _builtin(p)
+        if b is not None and b.overrides is not None:
+            out.update(b.overrides())
     for p in policies:
         if is_factory(p):
             extra = getattr(load_factory(p), "env_overrides", {}) or {}
@@ -124,19 +114,15 @@ def env_overrides_for(policies: list[str], given: dict[str, Any] | None = None) 
     return {**needed_overrides(policies), **base}
 
 
-def _is_named(text: str, name: str) -> bool:
-    """True if the POLICY string is `name` or `name:ARGS`."""
-    return text == name or text.startswith(name + ":")
-
-
-def _gain(text: str, default: float) -> float:
+def _gain(text: str, default: float, what: str = "GAIN") -> float:
+    """The number after NAME: in a POLICY string (`default` without one); ValueError naming it."""
     if ":" not in text:
         return default
     name, value = text.split(":", 1)
     try:
         return float(value)
     except ValueError:
-        raise ValueError(f"policy {text!r}: expected {name}:GAIN, e.g. {name}:0.5") from None
+        raise ValueError(f"policy {text!r}: expected {name}:{what}, e.g. {name}:0.5") from None
 
 
 def constant_command(text: str) -> tuple[float, float]:
@@ -151,42 +137,11 @@ def constant_command(text: str) -> tuple[float, float]:
 def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
     """(policy_fn(obs, key) -> actions, a JSON-ready description) for a POLICY string; ValueError
     naming the string and the accepted forms otherwise."""
-    from diwbench.control import planner
-
-    if text in ("baseline", "planner"):
-        return planner.make_policy(env), {"policy": "baseline"}
-    if text.startswith("constant:"):
-        speed, offset = constant_command(text)
-        return planner.constant_policy(speed, offset), {"policy": "constant", "speed_mm_s": speed, "offset_mm": offset}
-    if _is_named(text, "width-feedback"):
-        from diwbench.control import width_feedback
-
-        gain = _gain(text, width_feedback.DEFAULT_GAIN)
-        return width_feedback.make_policy(env, gain), {"policy": "width-feedback", "gain": gain}
-    if _is_named(text, "width-integral"):
-        from diwbench.control import width_feedback
-
-        gain = _gain(text, width_feedback.DEFAULT_INTEGRAL_GAIN)
-        return width_feedback.make_integral_policy(env, gain), {"policy": "width-integral", "gain": gain}
-    if _is_named(text, "width-integral-path"):
-        from diwbench.control import width_feedback
-
-        gain = _gain(text, width_feedback.DEFAULT_INTEGRAL_GAIN)
-        return width_feedback.make_path_integral_policy(env, gain), {"policy": "width-integral-path", "gain": gain}
-    if _is_named(text, "flow-estimate"):
-        from diwbench.control import flow_estimate
-
-        gain = _gain(text, flow_estimate.DEFAULT_GAIN)
-        rec = flow_estimate.centre_record(env, gain)
-        return flow_estimate.from_record(rec), {"policy": "flow-estimate", "gain": gain,
-                                                "centre_factor": flow_estimate.DEFAULT_CENTRE_FACTOR,
-                                                "fallback": rec["fallback"]}
-    if _is_named(text, "flow-oracle"):
-        from diwbench.control import calibration, flow_oracle
-
-        speed = _gain(text, 0.0) or calibration.speed_for(env)
-        return flow_oracle.oracle_policy(env, speed), {"policy": "flow-oracle", "speed_mm_s": speed,
-                                                       "privileged": True}
+    b = _builtin(text)
+    if b is not None:
+        if not b.matches(text):
+            raise ValueError(f"policy {text!r}: {text.split(':')[0]} takes no arguments; expected {b.form}")
+        return b.make(text, env)
     if is_factory(text):
         return _factory_policy(text, env), {"policy": "factory", "factory": text, "digest": factory_digest(text)}
     if is_checkpoint(text):
@@ -202,9 +157,105 @@ def parse_policy(text: str, env) -> tuple[Callable, dict[str, Any]]:
                 {"policy": "checkpoint", "checkpoint": os.path.abspath(text), "step": policy.step,
                  "trained_on": (policy.run or {}).get("task"), "action_center": hyper.get("action_center"),
                  "num_timesteps": hyper.get("num_timesteps")})
-    raise ValueError(f"policy {text!r}: expected baseline, constant:SPEED,OFFSET, width-feedback[:GAIN], "
-                     "width-integral[:GAIN], width-integral-path[:GAIN], flow-estimate[:GAIN], flow-oracle[:SPEED], "
-                     "an existing checkpoint directory, a policy bundle file or package.module:factory")
+    raise ValueError(f"policy {text!r}: expected {', '.join(b.form for b in BUILTINS)}, an existing checkpoint "
+                     "directory, a policy bundle file or package.module:factory")
+
+
+def _planner(text, env):
+    from diwbench.control import planner
+
+    return planner.make_policy(env), {"policy": "baseline"}
+
+
+def _constant(text, env):
+    from diwbench.control import planner
+
+    speed, offset = constant_command(text)
+    return planner.constant_policy(speed, offset), {"policy": "constant", "speed_mm_s": speed, "offset_mm": offset}
+
+
+def _width_feedback(text, env):
+    from diwbench.control import width_feedback
+
+    gain = _gain(text, width_feedback.DEFAULT_GAIN)
+    return width_feedback.make_policy(env, gain), {"policy": "width-feedback", "gain": gain}
+
+
+def _width_integral(text, env):
+    from diwbench.control import width_feedback
+
+    gain = _gain(text, width_feedback.DEFAULT_INTEGRAL_GAIN)
+    return width_feedback.make_integral_policy(env, gain), {"policy": "width-integral", "gain": gain}
+
+
+def _width_integral_path(text, env):
+    from diwbench.control import width_feedback
+
+    gain = _gain(text, width_feedback.DEFAULT_INTEGRAL_GAIN)
+    return width_feedback.make_path_integral_policy(env, gain), {"policy": "width-integral-path", "gain": gain}
+
+
+def _flow_estimate(text, env):
+    from diwbench.control import flow_estimate
+
+    gain = _gain(text, flow_estimate.DEFAULT_GAIN)
+    rec = flow_estimate.centre_record(env, gain)
+    return flow_estimate.from_record(rec), {"policy": "flow-estimate", "gain": gain,
+                                            "centre_factor": flow_estimate.DEFAULT_CENTRE_FACTOR,
+                                            "fallback": rec["fallback"]}
+
+
+def _flow_estimate_overrides():
+    from diwbench.control.flow_estimate import ENV_OVERRIDES
+
+    return dict(ENV_OVERRIDES)
+
+
+def _flow_oracle(text, env):
+    from diwbench.control import calibration, flow_oracle
+
+    speed = _gain(text, 0.0, "SPEED_MM_S") or calibration.speed_for(env)
+    return flow_oracle.oracle_policy(env, speed), {"policy": "flow-oracle", "speed_mm_s": speed, "privileged": True}
+
+
+@dataclass(frozen=True)
+class Builtin:
+    """A built-in controller's POLICY form: `names` (the string, or NAME:ARGS where `args`),
+    `form` (its help text), `make(text, env) -> (policy_fn, description)`, and `overrides()`
+    (the env overrides it needs, or None)."""
+
+    names: tuple[str, ...]
+    form: str
+    make: Callable[[str, Any], tuple[Callable, dict[str, Any]]]
+    args: bool = True
+    overrides: Callable[[], dict[str, Any]] | None = None
+
+    def matches(self, text: str) -> bool:
+        return any(text == n or (self.args and text.startswith(n + ":")) for n in self.names)
+
+
+BUILTINS = (
+    Builtin(("baseline", "planner"), "baseline", _planner, args=False),
+    Builtin(("constant",), "constant:SPEED,OFFSET", _constant),
+    Builtin(("width-feedback",), "width-feedback[:GAIN]", _width_feedback),
+    Builtin(("width-integral",), "width-integral[:GAIN]", _width_integral,
+            overrides=lambda: {"observe_action": True}),
+    Builtin(("width-integral-path",), "width-integral-path[:GAIN]", _width_integral_path,
+            overrides=lambda: {"observe_action": True, "observe_bead": True}),
+    Builtin(("flow-estimate",), "flow-estimate[:GAIN]", _flow_estimate, overrides=_flow_estimate_overrides),
+    Builtin(("flow-oracle",), "flow-oracle[:SPEED]", _flow_oracle),
+)
+"""The built-in controllers: the one table that parse_policy, needed_overrides, is_factory and
+POLICY_HELP read."""
+
+POLICY_HELP = " | ".join(b.form for b in BUILTINS) + " | CHECKPOINT_DIR | POLICY_BUNDLE | package.module:factory"
+
+
+def _builtin(text: str) -> Builtin | None:
+    """The built-in whose name the POLICY string carries ("constant:fast" is the constant, if
+    a bad one), or None."""
+    head = text.split(":")[0]
+    return next((b for b in BUILTINS if b.matches(text) or head in b.names), None)
 
 
 def _factory_policy(text: str, env) -> Callable:
