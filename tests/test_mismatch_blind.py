@@ -176,3 +176,8 @@ def test_the_small_blind_benchmark(tmp_path, capsys):
     again = json.loads((tmp_path / "again.json").read_text())
     assert [c["verdict"] for c in again["per_case"]] == [c["verdict"] for c in s["per_case"]]
     assert again["generation_s"] < 1.0
+    # ... and does not mix in results of other tool options: refused, naming the stamp
+    capsys.readouterr()
+    assert main(["bench", "mismatch", "--cases", "quick", "--out", str(tmp_path / "b"), "--no-progress", "--resume",
+                 "--floor-factor", "2"]) == 2
+    assert "tool options" in capsys.readouterr().err

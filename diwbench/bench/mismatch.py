@@ -34,6 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="keep the logs and results already in --out (drawn from the same --seed and --cases)")
     parser.add_argument("--only", default=None, metavar="CASE,CASE", help="run the tool on these cases only")
     parser.add_argument("--batch", type=int, default=None, help="replays per compiled call (the tool's --batch)")
+    parser.add_argument("--floor-factor", type=float, default=None,
+                        help="the tool's --floor-factor (default: by the logs' source, a printer's)")
+    parser.add_argument("--pairs", type=int, default=None, help="the tool's --pairs (default: the tool's)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -51,15 +54,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     answers_path = os.path.join(args.out, "sealed", "answers.json")
     results_dir = os.path.join(args.out, "results")
     stamp_path = os.path.join(args.out, "cases.json")
-    stamp = {"seed": args.seed, "cases": args.cases}
+    tool_options = {k: v for k, v in (("floor_factor", args.floor_factor), ("pairs", args.pairs)) if v is not None}
+    stamp = {"seed": args.seed, "cases": args.cases, **tool_options}
     cases = draw_cases(args.seed, args.cases)
     console = Console(stderr=True)
     fresh = not (args.resume and os.path.isfile(os.path.join(logs_dir, SEALS_FILE)) and os.path.isfile(stamp_path))
     if not fresh:
         with open(stamp_path) as f:
             if json.load(f) != stamp:
-                raise ValueError(f"{args.out} holds cases of another --seed or --cases; run without --resume or "
-                                 "elsewhere")
+                raise ValueError(f"{args.out} holds cases of another --seed, --cases or tool options ({stamp_path}); "
+                                 "run without --resume or elsewhere")
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console, disable=args.no_progress) as bar:
         t_gen = time.perf_counter()
@@ -81,7 +85,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 continue
             try:
                 res = summary(explain_mismatch([read_print_log(os.path.join(logs_dir, f"{case_id}.mcap"))],
-                                               batch=args.batch))
+                                               batch=args.batch, **tool_options))
             except Exception as err:  # a case the tool fails on is scored as such, the run goes on
                 res = {"error": f"{type(err).__name__}: {err}"}
             from diwbench.jsonio import write_json
@@ -98,6 +102,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if only is not None:
         answers = {k: v for k, v in answers.items() if k in only}
     out = {"benchmark": "mismatch", **device_info(), "seed": args.seed, "cases_kind": args.cases, "out": args.out,
-           "generation_s": round(t_gen, 2), **score(answers, results)}
+           "tool_options": tool_options, "generation_s": round(t_gen, 2), **score(answers, results)}
     out["bench_wall_s"] = round(time.perf_counter() - t0, 2)
     return out
