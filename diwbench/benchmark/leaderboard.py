@@ -85,15 +85,18 @@ COLUMNS = ("rank", "controller", "score (um)", "95% CI (um)", "slices improved",
 def _cells(i: int, r: dict[str, Any]) -> list[str]:
     lo, hi = r["ci"]
     name = r["name"] + (" (privileged bound)" if r["privileged"] else "")
-    return [str(i + 1), name, _um(r["score"]), f"{_um(lo)} to {_um(hi)}",
-            f"{round(r['fraction_slices_improved'] * r['n_slices'])}/{r['n_slices']}", _um(r["iqm"]),
-            _p(r["p_one_sided"]), f"{r['mean_offset_mm']:.4f}", r["device"], r["commit"][:7], r["date"]]
+    cells = {"rank": str(i + 1), "controller": name, "score (um)": _um(r["score"]), "95% CI (um)": f"{_um(lo)} to {_um(hi)}",
+             "slices improved": f"{round(r['fraction_slices_improved'] * r['n_slices'])}/{r['n_slices']}",
+             "IQM (um)": _um(r["iqm"]), "p": _p(r["p_one_sided"]), "offset (mm)": f"{r['mean_offset_mm']:.4f}",
+             "device": r["device"], "commit": r["commit"][:7], "date": r["date"]}
+    return [cells[c] for c in COLUMNS]
 
 
 def _planner_cells(rows) -> list[str]:
     """The reference row: the path planner under the same draws (score 0 by definition)."""
-    r = rows[0]
-    return ["", "path planner (reference)", "0", "", "", "", "", f"{r['planner_offset_mm']:.4f}", "", "", ""]
+    filled = {"controller": "path planner (reference)", "score (um)": "0",
+              "offset (mm)": f"{rows[0]['planner_offset_mm']:.4f}"}
+    return [filled.get(c, "") for c in COLUMNS]
 
 
 def commands(rows) -> list[str]:
