@@ -31,7 +31,6 @@ frame N on the same old frame comes back, with its old capture time: a stalled c
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 import urllib.parse
@@ -41,6 +40,8 @@ from typing import Callable, Protocol
 import numpy as np
 
 from diwbench.camera.source import CameraError, Frame
+from diwbench.camera.virtual_bed import BedTexture, Pattern
+from diwbench.camera.virtual_lens import OUTSIDE_GREY, LensAndSensor, pinhole_camera
 
 
 @dataclass(frozen=True)
@@ -99,154 +100,79 @@ class VirtualCameraSettings:
 class BedRenderer(Protocol):
     """What a virtual camera draws with: the frame (H, W, 3) uint8 BGR of a bed with deposit
     heights `height_mm` (R, R) mm (bed image layout), and a sheet laid on it (`pattern`: the
-    texture a `VirtualCamera.show` made, or None)."""
+    texture a `VirtualCamera.show` made, or None). `name` says which renderer it is; `close`
+    frees what it holds (a GL context)."""
+
+    name: str
 
     def render(self, height_mm: np.ndarray, pattern: "Pattern | None" = None) -> np.ndarray: ...
 
     def intrinsics(self) -> tuple[np.ndarray, np.ndarray]: ...
 
+    def pattern(self, board, sheet_margin_mm: float | None = None) -> "Pattern": ...
 
-@dataclass(frozen=True)
-class Pattern:
-    """A sheet laid on the bed, as the renderer's texture: grey (T, T) in [0, 1] and where the
-    sheet is, mask (T, T) bool."""
-
-    grey: np.ndarray
-    mask: np.ndarray
+    def close(self) -> None: ...
 
 
 class ProjectionRenderer:
-    """The OpenCV projection of the shaded heightfield (module docstring)."""
+    """The OpenCV projection of the shaded heightfield (module docstring). `camera` its pinhole
+    geometry, `bed` the bed's texture, `lens` the lens and sensor."""
+
+    name = "projection"
 
     def __init__(self, settings: VirtualCameraSettings, *, bed_size_mm: float):
-        import cv2
-
         self.s = settings
         self.bed_size_mm = float(bed_size_mm)
-        s = settings
-        look = np.asarray(s.look_at_mm if s.look_at_mm is not None else (0.5 * bed_size_mm,) * 2, np.float64)
-        tilt, az, roll = (math.radians(v) for v in (s.tilt_deg, s.azimuth_deg, s.roll_deg))
-        target = np.array([look[0], look[1], 0.0])
-        self.position_mm = target + s.distance_mm * np.array([math.sin(tilt) * math.cos(az),
-                                                              math.sin(tilt) * math.sin(az), math.cos(tilt)])
-        z = target - self.position_mm
-        z /= np.linalg.norm(z)
-        x = np.cross([0.0, -1.0, 0.0], z)
-        if np.linalg.norm(x) < 1e-9:
-            x = np.array([1.0, 0.0, 0.0])
-        x /= np.linalg.norm(x)
-        y = np.cross(z, x)
-        c, si = math.cos(roll), math.sin(roll)
-        x, y = c * x + si * y, -si * x + c * y
-        self.R = np.stack([x, y, z])  # world -> camera rows
-        fov = math.radians(s.fov_deg) if s.fov_deg else 2 * math.atan(0.5 * s.view_margin * bed_size_mm / s.distance_mm)
-        f = 0.5 * s.width / math.tan(0.5 * fov)
-        self.K = np.array([[f, 0, 0.5 * (s.width - 1)], [0, f, 0.5 * (s.height - 1)], [0, 0, 1]], np.float64)
-        self.dist = np.array([s.k1, s.k2, 0.0, 0.0, 0.0], np.float64)
-        self.bed_to_image = self.K @ np.column_stack([self.R[:, 0], self.R[:, 1], -self.R @ self.position_mm])
-        self.bed_to_image /= self.bed_to_image[2, 2]
-        # the texture: the part of the plate in view (the image's corners on the bed, and the
-        # bed itself), fine enough for the supersampled image
-        ss = s.supersample
-        corners = cv2.perspectiveTransform(
-            np.array([[[-0.5, -0.5]], [[s.width - 0.5, -0.5]], [[-0.5, s.height - 0.5]], [[s.width - 0.5, s.height - 0.5]]]),
-            np.linalg.inv(self.bed_to_image)).reshape(-1, 2)
-        lo = np.minimum(corners.min(axis=0), 0.0) - 0.2
-        hi = np.maximum(corners.max(axis=0), bed_size_mm) + 0.2
-        self.tex_ppm = max(8.0, 1.2 * ss * f / s.distance_mm)
-        self.tex_origin_mm = lo
-        self.tex_shape = (int(math.ceil((hi[1] - lo[1]) * self.tex_ppm)), int(math.ceil((hi[0] - lo[0]) * self.tex_ppm)))
-        rng = np.random.default_rng(s.seed + 1)
-        grain = cv2.GaussianBlur(rng.standard_normal(self.tex_shape).astype(np.float32), (0, 0), 2.0)
-        grain *= s.grain / max(float(grain.std()), 1e-6)
-        self.albedo = np.clip(np.asarray(s.bed_bgr, np.float32)[None, None, :] * (1 + grain[..., None]), 0, 1)
-        xx = (np.arange(self.tex_shape[1]) + 0.5) / self.tex_ppm + lo[0]
-        yy = (np.arange(self.tex_shape[0]) + 0.5) / self.tex_ppm + lo[1]
-        xx, yy = np.meshgrid(xx, yy)  # bed mm of the texture pixels, [row = y, col = x]
-        la, le = math.radians(s.light_azimuth_deg), math.radians(s.light_elevation_deg)
-        self.light = np.array([math.cos(le) * math.cos(la), math.cos(le) * math.sin(la), math.sin(le)])
-        far = (xx * math.cos(la) + yy * math.sin(la)) / bed_size_mm
-        self.light_field = (1.0 - s.falloff * (0.5 - far)).astype(np.float32)
-        # bed mm -> texture px (OpenCV pixel centres) and the supersampled camera's homography
-        self.bed_to_tex = np.array([[self.tex_ppm, 0, -lo[0] * self.tex_ppm - 0.5],
-                                    [0, self.tex_ppm, -lo[1] * self.tex_ppm - 0.5], [0, 0, 1]])
+        self.camera = pinhole_camera(settings, self.bed_size_mm)
+        self.bed = BedTexture(settings, self.camera, self.bed_size_mm)
+        self.lens = LensAndSensor(settings, self.camera)
+        # bed texture px -> the supersampled camera's pixels
+        ss = settings.supersample
         S = np.diag([ss, ss, 1.0])
         S[0, 2] = S[1, 2] = 0.5 * (ss - 1)
-        self._tex_to_big = S @ self.bed_to_image @ np.linalg.inv(self.bed_to_tex)
-        if np.any(self.dist):
-            grid = np.stack(np.meshgrid(np.arange(s.width, dtype=np.float64), np.arange(s.height, dtype=np.float64)),
-                            axis=-1).reshape(-1, 1, 2)
-            und = cv2.undistortPoints(grid, self.K, self.dist, P=self.K).reshape(s.height, s.width, 2)
-            self._distort_maps = (und[..., 0].astype(np.float32), und[..., 1].astype(np.float32))
-        else:
-            self._distort_maps = None
-        yy_i, xx_i = np.mgrid[0:s.height, 0:s.width]
-        r2 = ((xx_i - self.K[0, 2]) ** 2 + (yy_i - self.K[1, 2]) ** 2) / (self.K[0, 2] ** 2 + self.K[1, 2] ** 2)
-        self._vignette = (1.0 - s.vignette * r2).astype(np.float32)[..., None]
-        self._rng = np.random.default_rng(s.seed)
+        self._tex_to_big = S @ self.camera.bed_to_image @ np.linalg.inv(self.bed.bed_to_tex)
+
+    @property
+    def bed_to_image(self) -> np.ndarray:
+        """(3, 3) bed mm (z = 0) -> undistorted pixels."""
+        return self.camera.bed_to_image
 
     def intrinsics(self) -> tuple[np.ndarray, np.ndarray]:
         """(camera matrix (3, 3), distortion coefficients (5,)), exactly."""
-        return self.K.copy(), self.dist.copy()
+        return self.camera.K.copy(), self.camera.dist.copy()
 
     def pattern(self, board, sheet_margin_mm: float | None = None) -> Pattern:
         """The texture of `board` laid on the bed where it says, on a white sheet
         `sheet_margin_mm` wide around it (default: half a square)."""
-        import cv2
-
-        margin = 0.5 * board.square_mm if sheet_margin_mm is None else float(sheet_margin_mm)
-        ppm = max(20.0, 2.0 * self.tex_ppm)
-        img = board.image(ppm, margin_mm=margin).astype(np.float32) / 255.0
-        # texture px -> bed mm -> board mm -> board image px (OpenCV pixel centres)
-        r = math.radians(board.rotation_deg)
-        c, s = math.cos(r), math.sin(r)
-        bed_to_board = np.array([[c, s, 0], [s, -c, 0], [0, 0, 1]]) @ np.array(
-            [[1, 0, -board.origin_mm[0]], [0, 1, -board.origin_mm[1]], [0, 0, 1]])
-        board_to_px = np.array([[ppm, 0, margin * ppm - 0.5], [0, ppm, margin * ppm - 0.5], [0, 0, 1]])
-        m = board_to_px @ bed_to_board @ np.linalg.inv(self.bed_to_tex)
-        grey = cv2.warpAffine(img, m[:2], self.tex_shape[::-1], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
-        mask = grey >= 0
-        return Pattern(grey=np.clip(grey, 0, 1), mask=mask)
+        return self.bed.pattern(board, sheet_margin_mm)
 
     def render(self, height_mm: np.ndarray, pattern: Pattern | None = None) -> np.ndarray:
         import cv2
 
-        s = self.s
-        h = np.asarray(height_mm, np.float32)
-        if h.ndim != 2 or h.shape[0] != h.shape[1]:
-            raise ValueError(f"virtual camera: height_mm must be a square (R, R) bed image, got shape {h.shape}")
-        # the heightfield on the texture (zero off the bed)
-        r = h.shape[0]
-        cell = self.bed_size_mm / r
-        # texture px -> bed mm -> bed cell (OpenCV pixel centres)
-        m = (np.array([[1 / cell, 0, -0.5], [0, 1 / cell, -0.5], [0, 0, 1]]) @ np.linalg.inv(self.bed_to_tex))[:2]
-        hh = cv2.warpAffine(np.maximum(h, 0), m, self.tex_shape[::-1], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                            borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-        albedo = self.albedo
-        if pattern is not None:
-            sheet = (s.sheet_black + (s.sheet_white - s.sheet_black) * pattern.grey)[..., None]
-            albedo = np.where(pattern.mask[..., None], sheet, albedo)
+        s, bed = self.s, self.bed
+        hh = bed.heights(height_mm)
+        albedo = bed.albedo_under(pattern)
         # all in float32 (python scalars do not widen numpy's float32 arrays)
-        lx, ly, lz = (float(v) for v in self.light)
-        gy, gx = np.gradient(hh, np.float32(1.0 / self.tex_ppm))
+        lx, ly, lz = (float(v) for v in bed.light)
+        gy, gx = np.gradient(hh, np.float32(1.0 / bed.px_per_mm))
         lam = (lz - lx * gx - ly * gy) / np.sqrt(gx * gx + gy * gy + np.float32(1.0))
         shade = s.ambient + ((1 - s.ambient) / lz) * np.maximum(lam, np.float32(0.0))
-        trans = cv2.exp(hh[..., None] * (-np.asarray(s.ink_absorption_per_mm, np.float32))[None, None, :])
-        tex = albedo * trans * (shade * self.light_field)[..., None]
+        tex = albedo * bed.ink_transmission(hh) * (shade * bed.light_field)[..., None]
         big = cv2.warpPerspective(tex.astype(np.float32), self._tex_to_big,
                                   (s.width * s.supersample, s.height * s.supersample),
-                                  flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(0.05, 0.05, 0.05))
+                                  flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                                  borderValue=(OUTSIDE_GREY,) * 3)
         img = cv2.resize(big, (s.width, s.height), interpolation=cv2.INTER_AREA) if s.supersample > 1 else big
-        if s.blur_px > 0:
-            img = cv2.GaussianBlur(img, (0, 0), s.blur_px)
-        if self._distort_maps is not None:
-            img = cv2.remap(img, *self._distort_maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                            borderValue=(0.05, 0.05, 0.05))
-        img = img * self._vignette * s.exposure
-        if s.noise > 0:
-            img = img + self._rng.normal(0.0, s.noise, img.shape).astype(np.float32)
-        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+        return self.lens.apply(img)
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 class VirtualCamera:
