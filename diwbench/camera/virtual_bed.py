@@ -85,12 +85,15 @@ class BedTexture:
         margin = 0.5 * board.square_mm if sheet_margin_mm is None else float(sheet_margin_mm)
         ppm = max(20.0, 2.0 * self.px_per_mm)
         img = board.image(ppm, margin_mm=margin).astype(np.float32) / 255.0
+        # the picture's own scale and margin: whole pixels, as `Board.image` rounds them
+        (w_mm, h_mm), m = board.size_mm, round(margin * ppm)
+        sx, sy = round(w_mm * ppm) / w_mm, round(h_mm * ppm) / h_mm
         # texture px -> bed mm -> board mm -> board image px (OpenCV pixel centres)
         r = math.radians(board.rotation_deg)
         c, s = math.cos(r), math.sin(r)
         bed_to_board = np.array([[c, s, 0], [s, -c, 0], [0, 0, 1]]) @ np.array(
             [[1, 0, -board.origin_mm[0]], [0, 1, -board.origin_mm[1]], [0, 0, 1]])
-        board_to_px = np.array([[ppm, 0, margin * ppm - 0.5], [0, ppm, margin * ppm - 0.5], [0, 0, 1]])
+        board_to_px = np.array([[sx, 0, m - 0.5], [0, sy, m - 0.5], [0, 0, 1]])
         m = board_to_px @ bed_to_board @ np.linalg.inv(self.bed_to_tex)
         grey = cv2.warpAffine(img, m[:2], self.shape[::-1], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
