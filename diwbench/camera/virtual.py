@@ -175,6 +175,27 @@ class ProjectionRenderer:
         self.close()
 
 
+RENDERERS = ("auto", "mujoco", "projection")
+"""The renderers `make_renderer` and a virtual:// URL's `renderer=` option name."""
+
+
+def make_renderer(settings: VirtualCameraSettings, *, bed_size_mm: float, kind: str = "auto") -> BedRenderer:
+    """The renderer `kind` names: "projection" (`ProjectionRenderer`, OpenCV only), "mujoco"
+    (`diwbench.camera.render_mujoco.MujocoRenderer`; GLBackendError, a CameraError, naming the
+    OpenGL backends tried and how to get one, where none can make a context), or "auto": MuJoCo
+    where an OpenGL backend can make a context (found once a process: `probe_gl`), else the
+    projection. Its `name` says which it is."""
+    if kind not in RENDERERS:
+        raise ValueError(f"virtual camera renderer must be one of {list(RENDERERS)}, got {kind!r}")
+    if kind == "projection":
+        return ProjectionRenderer(settings, bed_size_mm=bed_size_mm)
+    from diwbench.camera.render_mujoco import MujocoRenderer, probe_gl
+
+    if kind == "auto" and probe_gl().backend is None:
+        return ProjectionRenderer(settings, bed_size_mm=bed_size_mm)
+    return MujocoRenderer(settings, bed_size_mm=bed_size_mm)
+
+
 class VirtualCamera:
     """A camera source (`read() -> Frame`) on a renderer, of the bed whose heights
     `heights()` returns ((R, R) mm, now). Thread-safe: a control loop and a viewer may read it
@@ -216,7 +237,10 @@ class VirtualCamera:
             return self._last
 
     def close(self) -> None:
-        pass
+        """Free what the renderer holds (MuJoCo's GL context; a later read makes a new one)."""
+        close = getattr(self.renderer, "close", None)
+        if close is not None:
+            close()
 
     def __enter__(self):
         return self
@@ -226,35 +250,42 @@ class VirtualCamera:
 
 
 _CAMERA_OPTIONS = {"freeze_after": int, "lost_after": int}
+DEFAULT_RENDERER = "projection"
+"""A virtual:// camera's renderer unless its URL says (`renderer=`)."""
 
 
 def virtual_camera_from_url(url: str, scene, **settings) -> VirtualCamera:
     """The virtual camera of a `virtual://?option=value&...` URL looking at `scene` (an object
     with `deposit_mm()` and `bed_size_mm`, as the virtual printer's plant). Options: the faults
-    freeze_after, lost_after and any `VirtualCameraSettings` field (numbers); ValueError naming
-    an unknown or bad one."""
+    freeze_after, lost_after, any `VirtualCameraSettings` field (numbers) and `renderer`
+    (`make_renderer`'s kind: projection, the default, mujoco or auto); CameraError naming an
+    unknown or bad one."""
     parts = urllib.parse.urlsplit(url if "://" in url else "virtual://")
     if parts.scheme != "virtual" or parts.netloc or parts.path not in ("", "/"):
         raise CameraError(f"a virtual camera's URL is virtual://[?option=value&...], got {url!r}")
     known = {f.name: f for f in fields(VirtualCameraSettings)}
-    faults, cfg = {}, dict(settings)
+    faults, cfg, kind = {}, dict(settings), DEFAULT_RENDERER
     for key, value in urllib.parse.parse_qsl(parts.query, keep_blank_values=True):
         try:
-            if key in _CAMERA_OPTIONS:
+            if key == "renderer":
+                if value not in RENDERERS:
+                    raise CameraError(f"virtual:// option renderer={value!r}: one of {', '.join(RENDERERS)}")
+                kind = value
+            elif key in _CAMERA_OPTIONS:
                 faults[key] = _CAMERA_OPTIONS[key](value)
             elif key in known and key not in ("bed_bgr", "ink_absorption_per_mm", "look_at_mm"):
                 default = getattr(VirtualCameraSettings, key, None)
                 cfg[key] = int(value) if isinstance(default, int) and not isinstance(default, bool) else float(value)
             else:
                 raise CameraError(f"virtual:// option {key!r} is unknown; known: "
-                                  f"{sorted(set(_CAMERA_OPTIONS) | set(known) - {'bed_bgr', 'ink_absorption_per_mm', 'look_at_mm'})}")
+                                  f"{sorted(set(_CAMERA_OPTIONS) | {'renderer'} | set(known) - {'bed_bgr', 'ink_absorption_per_mm', 'look_at_mm'})}")
         except ValueError:
             raise CameraError(f"virtual:// option {key}={value!r}: not a number") from None
     try:
         s = replace(VirtualCameraSettings(), **cfg)
     except (TypeError, ValueError) as err:
         raise CameraError(f"virtual camera {url!r}: {err}") from None
-    renderer = ProjectionRenderer(s, bed_size_mm=scene.bed_size_mm)
+    renderer = make_renderer(s, bed_size_mm=scene.bed_size_mm, kind=kind)
     return VirtualCamera(renderer, scene.deposit_mm, name=f"virtual camera {url}", **faults)
 
 
