@@ -14,8 +14,8 @@ intrinsics if given (`--intrinsics`), and the ink model from a frame of the bare
 with a patch of ink in a known box (of known thickness, for thickness). It writes the
 calibration (JSON, with the bare bed's image beside it) and a figure of what was found (PNG:
 corners, their reprojection, the rectified bed, the ink density). `--virtual URL` calibrates
-the virtual camera (`virtual://?options`, as `diwbench print --camera` takes it) from its own
-frames. `check` reports a calibration's reprojection error on a new frame of the board; `show`
+the virtual camera (`virtual://?options`, as `diwbench print --camera` takes it; `renderer=mujoco`
+draws it with MuJoCo's renderer) from its own frames. `check` reports a calibration's reprojection error on a new frame of the board; `show`
 draws a frame rectified, with its ink density and coverage.
 """
 
@@ -219,13 +219,15 @@ def _cmd_calibrate(args, console) -> dict:
             raise _Bad("--virtual takes its own frames and knows its lens: leave out --board-frame, --bare, --patch, "
                        "--camera and --intrinsics")
         bed = StaticBed(bed_mm, cells)
-        cam = virtual_camera_from_url(args.virtual, bed)
         box = tuple(args.patch_box) if args.patch_box else default_patch_box(bed_mm)
-        cal, frames = calibrate_virtual(cam, bed, board=board, patch_box_mm=box,
-                                        patch_height_mm=args.patch_height or 0.2)
+        with virtual_camera_from_url(args.virtual, bed) as cam:
+            renderer = cam.renderer.name
+            cal, frames = calibrate_virtual(cam, bed, board=board, patch_box_mm=box,
+                                            patch_height_mm=args.patch_height or 0.2)
         board_frame, bare, patch = frames["board"], frames["bare"], frames["patch"]
         found = board.detect(board_frame)
     else:
+        renderer = None
         if args.camera:
             board_frame = _grab(args.camera, "lay the board on the bed where its settings say")
         else:
@@ -253,11 +255,14 @@ def _cmd_calibrate(args, console) -> dict:
                "reprojection_px": d["reprojection_px"], "reprojection_max_px": d["reprojection_max_px"],
                "reprojection_mm": d["reprojection_mm"], "px_per_mm": cal.px_per_mm(),
                "ink": d["ink"], "board": d["board"], "intrinsics": cal.camera_matrix is not None}
+    if renderer is not None:
+        summary["virtual_renderer"] = renderer
     ink = "" if cal.ink_model is None else (f"; ink: patch contrast {cal.ink_model.patch_contrast:.2f}, bare-bed noise "
                                             f"{cal.ink_model.noise:.3f} of it"
                                             + ("" if cal.ink_model.patch_height_mm is None
                                                else f", thickness from {cal.ink_model.patch_height_mm:g} mm"))
-    console.print(f"camera calibrated from {cal.corners} corners: reprojection {cal.reprojection_px:.3f} px rms "
+    who = "camera" if renderer is None else f"virtual camera ({renderer} renderer)"
+    console.print(f"{who} calibrated from {cal.corners} corners: reprojection {cal.reprojection_px:.3f} px rms "
                   f"(max {cal.reprojection_max_px:.3f}), {1000 * cal.reprojection_mm:.1f} um on the bed, "
                   f"{cal.px_per_mm():.0f} px/mm{ink}; {args.out}, figure {png}")
     return summary

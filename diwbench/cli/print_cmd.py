@@ -15,7 +15,8 @@ the feedback laws, a PPO run directory or bundle, `package.module:factory`) is c
 needs `--camera` and its calibration: each step is decided from a fresh frame
 (`diwbench.printer.closed_loop` states the timing rules). `--port sim://?task=...` is the
 virtual printer, served on a pseudo-terminal that the driver opens as any serial device;
-`--camera virtual[://?options]` looks at its bed. Every print is logged, by default to
+`--camera virtual[://?options]` looks at its bed (`renderer=mujoco` draws it with MuJoCo's
+renderer: `diwbench.camera.virtual`). Every print is logged, by default to
 logs/<task>-slice<N>-<UTC time>.mcap (never over an existing file without --force);
 `diwbench replay LOG --noise off` compares it with the simulator, `diwbench mismatch LOG` fits
 what the simulator leaves out.
