@@ -74,9 +74,9 @@ def test_the_board_in_its_own_frames_calibrates_the_mujoco_camera(calibrated):
 def test_the_intrinsics_put_the_board_s_corners_where_they_appear():
     """A wide lens (k1 = -0.3): the board's corners found in MuJoCo's frame lie where the
     renderer's pose and `intrinsics()` project them: 0.1 px on average (a camera matrix off by
-    half a pixel, or a field of view off by 1 %, is off by more), each within 0.5 px (the
-    board's picture, about 1.2 texels a pixel on the bed's texture, scatters the corners found
-    by up to 0.4 px, on the projection as here)."""
+    half a pixel is off by more), each within 0.5 px (the board's picture, about 1.2 texels a
+    pixel on the bed's texture, scatters the corners found by up to 0.4 px, on the projection
+    as here)."""
     cam, _ = _camera(k1=-0.3, **SMALL)
     board = Board.for_bed(BED)
     with cam:
@@ -163,13 +163,15 @@ def test_the_renderer_renders_from_any_thread_and_after_close():
     h = np.zeros((CELLS, CELLS), np.float32)
     h[40:80, 40:120] = 0.2
     with r:
-        here = r.render(h)
+        bare = r.render(np.zeros_like(h))  # the context is made here
         there = {}
         t = threading.Thread(target=lambda: there.update(frame=r.render(h)))
         t.start()
         t.join()
+        here = r.render(h)
     again = r.render(h)  # after close: a new context
     r.close()
+    assert np.abs(here.astype(int) - bare.astype(int)).mean() > 5  # the patch shows
     assert (there["frame"] == here).all() and (again == here).all()
 
 

@@ -35,7 +35,8 @@ default 25 degrees), and its near side shows. A frame takes about 0.1 s at 640 x
 at 320 x 240 with the heights changing, on Mesa's llvmpipe (EGL on 2 CPU cores).
 
 **The GL context** is made on the first frame, on a thread the renderer owns: all its GL calls
-run there, so `render` may be called from any thread. `close()` (or leaving a `with` block)
+run there, so `render` may be called from any thread, and renderers side by side do not make
+each other's contexts current. `close()` (or leaving a `with` block)
 frees it; a later frame makes a new one. **The backend**: MUJOCO_GL if set (egl, osmesa, glfw),
 else the first of egl, osmesa that makes a context, tried once a process, in a subprocess
 (`probe_gl`), since PyOpenGL serves one platform a process. `mujoco.Renderer` is not used: it
