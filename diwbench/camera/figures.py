@@ -122,3 +122,57 @@ def _distort(cal: CameraCalibration, pts: np.ndarray) -> np.ndarray:
     obj = np.concatenate([norm, np.ones((len(norm), 1))], axis=1)
     out, _ = cv2.projectPoints(obj, np.zeros(3), np.zeros(3), K, cal.dist_coeffs)
     return out.reshape(-1, 2)
+
+
+def ring_of_beads(bed_size_mm: float = 6.0, bed_cells: int = 160, height_mm: float = 0.25,
+                  width_mm: float = 0.35) -> np.ndarray:
+    """(R, R) mm: a square ring of beads `height_mm` high (a Gaussian profile `width_mm` wide
+    at half height) around the bed's middle half, for figures of the virtual camera."""
+    c = (np.arange(bed_cells) + 0.5) * bed_size_mm / bed_cells
+    x, y = np.meshgrid(c, c)
+    lo, hi = 0.25 * bed_size_mm, 0.75 * bed_size_mm
+    # distance to the square's outline
+    dx = np.maximum(np.maximum(lo - x, x - hi), 0.0)
+    dy = np.maximum(np.maximum(lo - y, y - hi), 0.0)
+    inside = np.minimum(np.minimum(x - lo, hi - x), np.minimum(y - lo, hi - y))
+    d = np.where((dx > 0) | (dy > 0), np.hypot(dx, dy), np.maximum(inside, 0.0))
+    sigma = width_mm / 2.355
+    return (height_mm * np.exp(-0.5 * (d / sigma) ** 2)).astype(np.float32)
+
+
+def plot_virtual_renderers(path: str, bed_size_mm: float = 6.0, bed_cells: int = 160) -> None:
+    """The virtual camera's two renderers side by side (default settings, 640 x 480, the sensor's
+    noise off): the board shown on the bed, a ring of 0.25 mm beads, and a close-up of its
+    near corner."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from diwbench.camera.board import Board
+    from diwbench.camera.virtual import VirtualCameraSettings, make_renderer
+
+    heights = ring_of_beads(bed_size_mm, bed_cells)
+    board = Board.for_bed(bed_size_mm)
+    fig, axes = plt.subplots(2, 3, figsize=(11.0, 5.6))
+    for row, kind in enumerate(("projection", "mujoco")):
+        with make_renderer(VirtualCameraSettings(noise=0.0), bed_size_mm=bed_size_mm, kind=kind) as r:
+            frames = (r.render(np.zeros_like(heights), r.pattern(board)), r.render(heights))
+            corner = r.camera.project([[0.25 * bed_size_mm, 0.25 * bed_size_mm, 0.0]])[0]
+            label = kind if kind == "projection" else f"mujoco ({r.backend})"
+        u, v = (int(round(p)) for p in corner)
+        crop = frames[1][max(v - 60, 0):v + 60, max(u - 80, 0):u + 80]
+        for ax, img, what in zip(axes[row], (*frames, crop), ("board", "beads 0.25 mm", "their near corner")):
+            ax.imshow(_rgb(img), interpolation="nearest")
+            ax.set_title(f"{label}: {what}", fontsize=9)
+            ax.set_xticks([])
+            ax.set_yticks([])
+    fig.tight_layout()
+    fig.savefig(path, dpi=75)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    import sys
+
+    plot_virtual_renderers(sys.argv[1] if len(sys.argv) > 1 else "docs/figures/virtual_camera_mujoco.png")

@@ -1,27 +1,37 @@
 """The virtual camera: a camera looking at a simulated bed as a real one looks at a printer's,
 off-axis with perspective, uneven light, shading, lens blur, distortion and sensor noise.
 
-    cam = VirtualCamera(ProjectionRenderer(VirtualCameraSettings(), bed_size_mm=6.0), heights=plant.deposit_mm)
+    cam = VirtualCamera(make_renderer(VirtualCameraSettings(), bed_size_mm=6.0), heights=plant.deposit_mm)
     cam.show(board)          # a calibration board laid on the bed (diwbench.camera.board)
     frame = cam.read()       # Frame: (480, 640, 3) uint8 BGR of the bed as it is now
     cam.hide()
+    cam.close()              # frees the renderer's GL context, if it has one
 
-Renderers share one interface, `render(height_mm, pattern) -> (H, W, 3) uint8 BGR`:
+Renderers share one interface (`BedRenderer`: `render(height_mm, pattern) -> (H, W, 3) uint8
+BGR`, `intrinsics()`, `pattern(board)`, `name`, `close()`), one pinhole camera, lens and sensor
+(`diwbench.camera.virtual_lens`) and one texture of the bed (`diwbench.camera.virtual_bed`: the
+plate's albedo with a faint grain, or a board's sheet where one is shown; the ink over it as a
+translucent layer that passes exp(-a h) of the light per colour channel, a of
+`ink_absorption_per_mm`; a light that falls off across the bed):
 
-- `ProjectionRenderer` (here, needs only OpenCV): the bed is drawn as a texture (the plate's
-  albedo with a faint grain, or a board's sheet where one is shown; the ink over it as a
-  translucent layer that passes exp(-a h) of the light per colour channel, a of `ink_absorption_per_mm`;
-  Lambert shading from the heightfield's normals under a light from one side; a light that
-  falls off across the bed), projected by the homography of a pinhole camera placed
-  off-axis above the bed (`cv2.warpPerspective`, `supersample` times finer, then
-  averaged down), then blurred (the lens's
-  depth of field), distorted radially (k1, k2), vignetted and given sensor noise. The ink's
-  height moves no pixel (the parallax of a 0.2 mm bead seen from 60 mm is under 0.01 mm at
-  these tilts), so the camera-to-bed mapping stays a homography, as on a real printer.
-- A renderer on MuJoCo's own `mujoco.Renderer` (the heightfield as an hfield geom under the
-  scene's lights) is to take the same place where an OpenGL backend exists (MUJOCO_GL=egl or
-  osmesa); it is not built yet: the ink's optical density, which the thickness reading relies
-  on, needs a texture that follows the heightfield, which a plain hfield geom does not give.
+- `ProjectionRenderer` (here, needs only OpenCV): the texture with Lambert shading from the
+  heightfield's normals under a light from one side, projected by the homography of the
+  pinhole camera (`cv2.warpPerspective`, `supersample` times finer, then averaged down). The
+  ink is drawn flat on the bed, where a camera sees a bead's top about h tan(tilt) past its
+  footprint (0.09 mm for 0.2 mm at the default 25 degrees), so the whole picture, ink and
+  all, is a homography of the bed.
+- `MujocoRenderer` (`diwbench.camera.render_mujoco`, where an OpenGL backend exists: EGL or
+  OSMesa): MuJoCo's renderer draws the deposit as an hfield geom, its elevation the heights
+  (shaded by MuJoCo's light, the bead standing up), its texture the bed's, the ink's colour
+  exp(-a h) following the heights texel by texel, both uploaded as they change; a MuJoCo camera
+  at the pinhole camera's pose and field of view.
+
+Both then blur (the lens's depth of field), distort radially (k1, k2), vignette and add sensor
+noise. `make_renderer(kind=...)` picks one: "projection", "mujoco" (GLBackendError, naming the
+backends tried and how to get one, where none makes a context) or "auto" (MuJoCo where an
+OpenGL backend makes a context: MUJOCO_GL if set, else egl then osmesa, probed once a process;
+the projection otherwise). A `virtual://` camera URL's `renderer=` option is that kind; its
+default is the projection, whose frames the project's calibrations and timings were made with.
 
 The camera's intrinsics (`intrinsics()`) are known exactly, so a test can calibrate it with or
 without them. Faults for tests, as options of a `virtual://` camera URL: `freeze_after=N` (from

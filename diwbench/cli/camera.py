@@ -14,9 +14,10 @@ intrinsics if given (`--intrinsics`), and the ink model from a frame of the bare
 with a patch of ink in a known box (of known thickness, for thickness). It writes the
 calibration (JSON, with the bare bed's image beside it) and a figure of what was found (PNG:
 corners, their reprojection, the rectified bed, the ink density). `--virtual URL` calibrates
-the virtual camera (`virtual://?options`, as `diwbench print --camera` takes it; `renderer=mujoco`
-draws it with MuJoCo's renderer) from its own frames. `check` reports a calibration's reprojection error on a new frame of the board; `show`
-draws a frame rectified, with its ink density and coverage.
+the virtual camera (`virtual://?options`, as `diwbench print --camera` takes it;
+`renderer=mujoco` draws it with MuJoCo's renderer) from its own frames. `check` reports a
+calibration's reprojection error on a new frame of the board; `show` draws a frame rectified,
+with its ink density and coverage.
 """
 
 from __future__ import annotations
