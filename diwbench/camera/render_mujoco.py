@@ -192,7 +192,7 @@ def _scene(settings, camera, bed: BedTexture, hfield_shape: tuple[int, int]):
     head = spec.visual.headlight
     head.active = 0
     head.ambient = head.diffuse = head.specular = [0.0, 0.0, 0.0]
-    spec.stat.extent = 10.0 * s.distance_mm  # near and far planes: 0.01 and 10 x the camera's distance
+    spec.stat.extent = 10.0 * s.distance_mm  # near and far planes: 0.01 and 100 x the camera's distance
     spec.visual.map.znear = 0.001
     spec.visual.map.zfar = 10.0
     tex = spec.add_texture(name="bed", type=mujoco.mjtTexture.mjTEXTURE_2D, width=cols, height=rows, nchannel=3)
@@ -232,10 +232,10 @@ class _GL:
             cls = importlib.import_module(f"mujoco.{_MODULES[backend]}").GLContext
             self.ctx = cls(width, height)
             self.ctx.make_current()
-        except Exception as err:  # the driver's own error, whatever its type
+            self.con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_50.value)
+        except Exception as err:  # the driver's or MuJoCo's own error, whatever its type
             raise GLBackendError(f"MuJoCo's renderer: {backend} made no GL context in this process "
                                  f"({type(err).__name__}: {err}); {HOW_TO_GET_ONE}") from None
-        self.con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_50.value)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self.con)
         self.data = mujoco.MjData(model)
         mujoco.mj_forward(model, self.data)
