@@ -37,6 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--floor-factor", type=float, default=None,
                         help="the tool's --floor-factor (default: by the logs' source, a printer's)")
     parser.add_argument("--pairs", type=int, default=None, help="the tool's --pairs (default: the tool's)")
+    parser.add_argument("--references", type=int, default=0, metavar="N",
+                        help="print N nominal reference prints per task (other slices and speeds) and give them to the "
+                             "tool as the printer's reference (its --reference); 0: none (default)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -55,7 +58,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     results_dir = os.path.join(args.out, "results")
     stamp_path = os.path.join(args.out, "cases.json")
     tool_options = {k: v for k, v in (("floor_factor", args.floor_factor), ("pairs", args.pairs)) if v is not None}
+    if args.references < 0:
+        raise ValueError(f"--references must be >= 0, got {args.references}")
     stamp = {"seed": args.seed, "cases": args.cases, **tool_options}
+    if args.references:
+        stamp["references"] = args.references
     cases = draw_cases(args.seed, args.cases)
     console = Console(stderr=True)
     fresh = not (args.resume and os.path.isfile(os.path.join(logs_dir, SEALS_FILE)) and os.path.isfile(stamp_path))
@@ -74,6 +81,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             with open(stamp_path, "w") as f:
                 json.dump(stamp, f)
         t_gen = time.perf_counter() - t_gen
+        references = _references(args, bar, fresh, tool_options) if args.references else {}
         os.makedirs(results_dir, exist_ok=True)
         only = None if args.only is None else set(args.only.split(","))
         todo = [c.case_id for c in cases if only is None or c.case_id in only]
@@ -84,8 +92,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 bar.update(task, completed=i + 1)
                 continue
             try:
-                res = summary(explain_mismatch([read_print_log(os.path.join(logs_dir, f"{case_id}.mcap"))],
-                                               batch=args.batch, **tool_options))
+                log = read_print_log(os.path.join(logs_dir, f"{case_id}.mcap"))
+                res = summary(explain_mismatch([log], batch=args.batch, reference=references.get(log.metadata["task"]),
+                                               **tool_options))
             except Exception as err:  # a case the tool fails on is scored as such, the run goes on
                 res = {"error": f"{type(err).__name__}: {err}"}
             from diwbench.jsonio import write_json
@@ -102,6 +111,39 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if only is not None:
         answers = {k: v for k, v in answers.items() if k in only}
     out = {"benchmark": "mismatch", **device_info(), "seed": args.seed, "cases_kind": args.cases, "out": args.out,
-           "tool_options": tool_options, "generation_s": round(t_gen, 2), **score(answers, results)}
+           "tool_options": tool_options, "references": {t: {k: v for k, v in r.items() if k != "recordings"}
+                                                        for t, r in references.items()}, "generation_s": round(t_gen, 2), **score(answers, results)}
     out["bench_wall_s"] = round(time.perf_counter() - t0, 2)
+    return out
+
+
+def _references(args, bar, fresh: bool, tool_options) -> dict[str, dict[str, Any]]:
+    """{task: the printer's reference (`diwbench.mismatch.reference.calibrate`)}: the reference
+    prints printed (unless resumed) into OUT/reference and calibrated once per task, kept in
+    OUT/reference/TASK.json."""
+    from diwbench.jsonio import write_json
+    from diwbench.mismatch.blind.cases import draw_references, write_references
+    from diwbench.mismatch.reference import calibrate
+    from diwbench.recording import read_print_log
+
+    folder = os.path.join(args.out, "reference")
+    refs = draw_references(args.seed, args.references)
+    paths: dict[str, list[str]] = {}
+    for c in refs:
+        paths.setdefault(c.task, []).append(os.path.join(folder, f"{c.case_id}.mcap"))
+    if fresh or not all(os.path.isfile(p) for ps in paths.values() for p in ps):
+        task = bar.add_task("printing the reference prints", total=None)
+        write_references(refs, folder)
+        bar.update(task, completed=1, total=1)
+    out = {}
+    for t, ps in paths.items():
+        cached = os.path.join(folder, f"{t}.json")
+        if not fresh and os.path.isfile(cached):
+            with open(cached) as f:
+                out[t] = json.load(f)
+            continue
+        task = bar.add_task(f"calibrating to the {t} references", total=None)
+        out[t] = calibrate([read_print_log(p) for p in ps], batch=args.batch)
+        write_json(cached, out[t])
+        bar.update(task, completed=1, total=1)
     return out

@@ -39,6 +39,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"{choose.FLOOR_FACTOR['simulation']:g} for simulated logs, {choose.FLOOR_FACTOR['printer']:g} "
                              "for a printer's, the blind printer model's; measure your printer's on a nominal print, "
                              "docs/mismatch.md)")
+    parser.add_argument("--reference", action="append", default=None, metavar="REF.mcap",
+                        help="a print of the same printer, ink and task believed nominal (repeatable): the simulator "
+                             "is calibrated to these first, the floor factor measured on them, and the fitted values "
+                             "are the print's change from them (docs/mismatch.md)")
     parser.add_argument("--batch", type=int, default=None, help="replays per compiled call (default: 8 on a CPU, 32 else)")
     parser.add_argument("--report", metavar="DIR", help="write report.md and its figures into DIR")
     parser.add_argument("--png", metavar="OUT", help="write the located mismatch's figure here")
@@ -62,14 +66,23 @@ def run(args: argparse.Namespace) -> int:
         if args.floor_factor is not None and not args.floor_factor > 0:
             raise ValueError(f"--floor-factor must be a positive number, got {args.floor_factor}")
         logs = [read_print_log(f) for f in args.files]
+        refs = [read_print_log(f) for f in args.reference or []]
         with console.status("compiling the replay", spinner="dots") as status:
             def progress(stage, replays):
                 if not args.no_progress:
                     status.update(f"{stage}: {replays} replays")
 
+            reference = None
+            if refs:
+                from diwbench.mismatch.reference import calibrate
+
+                reference = calibrate(refs, batch=args.batch, on_progress=lambda st, k: progress(f"reference: {st}", k))
+                console.print(f"reference ({len(refs)} prints): base {reference['model'] or 'none'} "
+                              f"{reference['effects']}, floor factor {reference['floor_factor']:.3g}")
+
             out = explain_mismatch(logs, effects=effects, pairs=args.pairs, iterations=args.iterations,
                                    window=args.window, chance=args.chance, floor_factor=args.floor_factor,
-                                   prune=args.prune,
+                                   prune=args.prune, reference=reference,
                                    batch=args.batch, on_progress=progress)
     except ValueError as err:  # PrintLogError, or a bad option
         console.print(f"[red]diwbench mismatch: {err}[/red]")

@@ -49,15 +49,28 @@ floor threshold at the nominal (a model's floor grows with the material laid, bu
 
 def explain_mismatch(logs, *, env=None, effects=None, pairs: int = PAIRS, iterations: int = ITERATIONS,
                      window: int = WINDOW, chance: int = CHANCE, prune: float = PRUNE, batch: int | None = None,
-                     floor_factor: float | None = None,
+                     floor_factor: float | None = None, reference=None,
                      on_progress: Callable[[str, int], None] | None = None) -> dict[str, Any]:
     """Explain the mismatch of `logs` (a PrintLog or a list of them: prints of one task) against
     the simulator (module docstring). env: replaces the env the logs' metadata name; effects:
     the library's names to try (default: all); pairs: how many of the best single effects pair
-    up (0: none); chance: replays with redrawn chance (>= 2); floor_factor: see `choose` (default: by the logs' source);
-    on_progress(stage, replays)."""
+    up (0: none); chance: replays with redrawn chance (>= 2); floor_factor: see `choose` (default: by the logs' source,
+    or the reference's); reference: prints of the same printer and task believed nominal (PrintLogs), or their
+    `diwbench.mismatch.reference.calibrate` result: the replays start from the physics they need, the floor factor
+    is theirs, and a fitted parameter is reported as the print's change from them (`model["params"]`; the totals in
+    `model["task_effects"]`); on_progress(stage, replays)."""
     t_start = time.perf_counter()
     logs = [logs] if not isinstance(logs, (list, tuple)) else list(logs)
+    ref = None
+    if reference is not None:
+        from diwbench.mismatch import reference as reference_lib
+
+        if isinstance(reference, (list, tuple)):
+            reference = reference_lib.calibrate(list(reference), batch=batch)
+        ref = reference_lib.check_reference(reference, str(logs[0].metadata.get("task")))
+        if floor_factor is None:
+            floor_factor = ref["floor_factor"]
+    base = dict(ref["effects"]) if ref is not None else {}
     if floor_factor is None:
         floor_factor = choose_lib.floor_factor_for(log.source for log in logs)
     if int(chance) < 2 or int(iterations) < 0 or int(window) < 1 or int(pairs) < 0 or not floor_factor > 0:
@@ -66,15 +79,15 @@ def explain_mismatch(logs, *, env=None, effects=None, pairs: int = PAIRS, iterat
     names = effect_names(effects)
     env, recs = prepare(logs, env)
     n = len(recs)
-    rp = Replayer(env, recs, batch)
+    rp = Replayer(env, recs, batch, base=base)
     rows = Rows.of(recs, N_BLOCKS ** 2, window)
     stage = ["replaying"]
 
     def run(cols):
         return rp.run(cols, on_call=(lambda k: on_progress(stage[0], k)) if on_progress else None)
 
-    physics = [Model((nm,)) for nm in names if not LIBRARY[nm].rendered]
-    camera = [Model((nm,)) for nm in names if LIBRARY[nm].rendered]
+    physics = [Model((nm,), base) for nm in names if not LIBRARY[nm].rendered]
+    camera = [Model((nm,), base) for nm in names if LIBRARY[nm].rendered]
     # 1. nominal, chance and probes, in one batch
     nominal_cols = [Column.of(i) for i in range(n)]
     chance_cols = [[Column.of(i, chance=j) for i in range(n)] for j in range(1, chance)]
@@ -110,6 +123,7 @@ def explain_mismatch(logs, *, env=None, effects=None, pairs: int = PAIRS, iterat
                      "min_improvement": choose_lib.MIN_IMPROVEMENT, "pair_improvement": choose_lib.PAIR_IMPROVEMENT,
                      "tie_z": choose_lib.TIE_Z},
         "candidates": [], "screened_out": {}, "verdict": "none", "named": [], "model": None,
+        "reference": ({k: v for k, v in ref.items() if not str(k).startswith("_")} if ref is not None else None),
     }
     ctx = {"env": env, "recs": recs, "rows": rows, "r0": r0, "R0": R0, "floor": floor, "sd": sd, "chance_e": chance_e,
            "blocks": blocks, "sig_obs": sig_obs, "sig_sd": sig_sd, "run": run, "n": n, "chance": chance,
@@ -153,7 +167,7 @@ def explain_mismatch(logs, *, env=None, effects=None, pairs: int = PAIRS, iterat
             named = choose_lib.pick(cands, sd)
     result["candidates"] = sorted(cands, key=lambda c: c["heldout"])
     if named is not None:
-        result.update(verdict="named", named=list(named["names"]), model=_model_summary(named))
+        result.update(verdict="named", named=list(named["names"]), model=_model_summary(named, base))
     else:
         result["verdict"] = "unexplained"
         best = result["candidates"][0] if result["candidates"] else None
@@ -273,7 +287,7 @@ def _fit_pairs(first, partners, fits, models, J0, fitter: PhysicsFitter, cam, ct
     starts, extra, mixed = {}, {}, []
     for other in partners:
         a, b = models[first], models[other]
-        pair = Model(a.names + b.names)
+        pair = Model(a.names + b.names, a.base)
         phys = [m for m in (a, b) if not m.rendered]
         cams = [m for m in (a, b) if m.rendered]
         if not phys:
@@ -314,7 +328,7 @@ class _Relabel(Model):
     """A model under another label (the physics part of a physics-and-camera pair)."""
 
     def __init__(self, model: Model, label: str):
-        super().__init__(model.names)
+        super().__init__(model.names, model.base)
         self._label = label
 
     @property
@@ -322,13 +336,21 @@ class _Relabel(Model):
         return self._label
 
 
-def _model_summary(c) -> dict[str, Any]:
-    return {k: c[k] for k in ("label", "names", "params", "ci", "fold_params", "heldout", "train", "improvement",
-                              "signature_similarity", "kind") if k in c} | {
+def _model_summary(c, base: dict[str, float] | None = None) -> dict[str, Any]:
+    """The named model: its fitted parameters ("params", "ci": with a reference, the print's change
+    from it, `reference.relative_to`; "fitted": the totals) and the task's effects."""
+    out = {k: c[k] for k in ("label", "names", "params", "ci", "fold_params", "heldout", "train", "improvement",
+                             "signature_similarity", "kind") if k in c} | {
         "floor": c.get("floor"), "floor_threshold": c.get("floor_threshold"),
         "physics": {nm: LIBRARY[nm].physics for nm in c["names"]},
         "measurement_only": all(LIBRARY[nm].kind == "measurement" for nm in c["names"]),
-        "task_effects": dict(c["params"])}
+        "fitted": dict(c["params"]), "task_effects": {**(base or {}), **c["params"]}}
+    if base:
+        from diwbench.mismatch.reference import relative_to
+
+        out["params"], out["ci"] = relative_to(c["params"], c["ci"], base)
+        out["relative_to_reference"] = True
+    return out
 
 
 def _worst_steps(r, rows: Rows, recs, feats, top: int = 5) -> list[dict[str, Any]]:

@@ -90,9 +90,12 @@ class Rows:
 
 @dataclasses.dataclass
 class Model:
-    """A model to fit: effects of the library, their parameters concatenated (`theta`)."""
+    """A model to fit: effects of the library, their parameters concatenated (`theta`). base:
+    the replays' starting effect parameters (a printer's reference): a parameter in it starts
+    there instead of off, and probes as far from it as `Effect.probe` is from off."""
 
     names: tuple[str, ...]
+    base: dict = dataclasses.field(default_factory=dict)
 
     @property
     def params(self) -> list[str]:
@@ -115,7 +118,8 @@ class Model:
 
     @property
     def off(self) -> np.ndarray:
-        return np.asarray(self._spec("off"), np.float64)
+        """Where the fit starts: the base's value of each parameter, else the effect's off."""
+        return np.asarray([self.base.get(p, v) for p, v in zip(self.params, self._spec("off"))], np.float64)
 
     @property
     def log(self) -> np.ndarray:
@@ -128,7 +132,16 @@ class Model:
 
     @property
     def probe(self) -> np.ndarray:
-        return np.asarray(self._spec("probe"), np.float64)
+        """The first finite-difference point: `Effect.probe`, moved with the start where the base
+        holds the parameter (the same step in the fitted coordinates), kept within the bounds."""
+        lib_off = np.asarray(self._spec("off"), np.float64)
+        probe = np.asarray(self._spec("probe"), np.float64)
+        if not any(p in self.base for p in self.params):
+            return probe
+        moved = self.to_theta(self.to_u(self.off) + self.to_u(probe) - self.to_u(lib_off))
+        lo, hi = self.bounds
+        flipped = self.to_theta(self.to_u(self.off) - (self.to_u(probe) - self.to_u(lib_off)))
+        return np.where((moved > hi) | (moved < lo), flipped, moved)
 
     # fitted coordinates u: the parameter, or its logarithm (`Effect.log`)
     def to_u(self, theta) -> np.ndarray:

@@ -144,11 +144,14 @@ def _compiled(env, n_steps: int, batch: int):
 
 class Replayer:
     """Batched replays of recordings `recs` in `env` (see the module docstring). batch: columns
-    per compiled call (default `default_batch()`). Results are cached by column, so a column
-    asked for twice is replayed once; `replays` counts the columns replayed."""
+    per compiled call (default `default_batch()`). base: effect parameters every column starts
+    from (a printer's reference, `diwbench.mismatch.reference`), a column's own values replacing
+    them. Results are cached by column, so a column asked for twice is replayed once; `replays`
+    counts the columns replayed."""
 
-    def __init__(self, env, recs, batch: int | None = None):
+    def __init__(self, env, recs, batch: int | None = None, base: dict[str, float] | None = None):
         self.env, self.recs = env, recs
+        self.base = dict(base or {})
         self.batch = int(batch or default_batch())
         T = max(r.T for r in recs)
         self.n_steps = 8 * math.ceil(T / 8)  # a few lengths only, so the compiled replay is reused
@@ -174,7 +177,8 @@ class Replayer:
         for start in range(0, len(todo), self.batch):
             part = todo[start: start + self.batch]
             padded = part + [part[-1]] * (self.batch - len(part))
-            fx = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[Effects.from_values(c.values) for c in padded])
+            fx = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[Effects.from_values({**self.base, **c.values})
+                                                                      for c in padded])
             keys = jnp.asarray(self._keys[[c.rec for c in padded]])
             chance = jnp.stack([jax.random.fold_in(jnp.asarray(self._keys[c.rec]), 7919 + c.chance) for c in padded])
             keys = jnp.where(jnp.asarray([c.chance > 0 for c in padded])[:, None], chance, keys)
@@ -199,4 +203,5 @@ class Replayer:
 
     def describe(self) -> dict[str, Any]:
         return {"batch": self.batch, "steps": self.n_steps, "replays": self.replays, "compiled_calls": self.calls,
+                "base": dict(self.base),
                 "env": json.loads(json.dumps(self.env.describe(), default=str))}

@@ -38,6 +38,8 @@ def verdict_text(result: dict[str, Any]) -> str:
         m = result["model"]
         kinds = {LIBRARY[n].kind for n in m["names"]}
         note = " (a measurement effect: the camera, not ink physics)" if kinds == {"measurement"} else ""
+        if m.get("relative_to_reference"):
+            note += " (the change from the reference prints)"
         return (f"{m['label']}{note}: {_params(m['params'], m['ci'])}; held-out residual {nom['residual']:.3g} -> "
                 f"{m['heldout']:.3g} (floor threshold {_fmt(m.get('floor_threshold'))})")
     u = result["unexplained"]
@@ -53,7 +55,16 @@ def report_markdown(result: dict[str, Any], figures: dict[str, str]) -> str:
     lines = [f"# Mismatch report: {', '.join(os.path.basename(p) for p in result['recordings'])}", "",
              f"Task {result['task']}, slices {result['slices']}, {sum(result['steps'])} steps; "
              f"{result['replays']} replays in {result['wall_s']:.0f} s.", "",
-             f"**Verdict**: {verdict_text(result)}.", "", "## Where", ""]
+             f"**Verdict**: {verdict_text(result)}.", ""]
+    ref = result.get("reference")
+    if ref:
+        lines += [f"**Reference**: {len(ref['recordings'])} prints believed nominal "
+                  f"({', '.join(os.path.basename(p) for p in ref['recordings'])}); the simulator calibrated to them with "
+                  f"{ref['model'] or 'no effect'} {_params(ref['effects']) if ref['effects'] else ''} (held-out residual "
+                  f"{ref['residual']:.3g} -> {ref['left']:.3g}); floor factor {ref['floor_factor']:.3g} "
+                  f"({ref['margin']:g} x what the references leave). Every replay starts from that calibration; "
+                  "fitted values are the print's change from it.", ""]
+    lines += ["## Where", ""]
     for rec in loc["recordings"]:
         clock = rec["clock"]
         lines += [f"- `{os.path.basename(rec['path'])}` (slice {rec['slice']}): the recording holds "
@@ -149,8 +160,11 @@ def fitted_task(result: dict[str, Any], task_id: str | None = None) -> tuple[str
     ctx = result.get("_ctx")
     overrides = dict(ctx["recs"][0].log.metadata.get("env_overrides") or {}) if ctx else {}
     effects = dict(overrides.pop("effects", {}) or {})
+    ref = result.get("reference") or {}
+    effects.update({k: round(float(v), 6) for k, v in (ref.get("effects") or {}).items()})  # the printer's own
     if result["verdict"] == "named":
-        effects.update({k: round(float(v), 6) for k, v in result["model"]["params"].items()})
+        m = result["model"]
+        effects.update({k: round(float(v), 6) for k, v in (m.get("task_effects") or m["params"]).items()})
     spec = {"description": f"{base} with the physics `diwbench mismatch` fitted"
                           + (f" ({result['model']['label']})" if result["verdict"] == "named" else " (none named)"),
             "base": base, **overrides, "effects": effects}

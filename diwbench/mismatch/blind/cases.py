@@ -161,6 +161,39 @@ def draw_cases(seed: int = 2026, kind: str = "full") -> list[Case]:
     return sorted(cases, key=lambda c: c.case_id)
 
 
+def draw_references(seed: int = 2026, per_task: int = 3, tasks=("outline", "infill")) -> list[Case]:
+    """Reference prints: `per_task` prints of each task without any effect (other slices' and
+    speeds' draws, from a stream of their own), the prints a user makes the same day with the same
+    printer and ink and believes nominal (`diwbench.mismatch.reference`). Not blind: they are
+    nominal by construction, and the tool is told so."""
+    if per_task < 0:
+        raise ValueError(f"per_task must be >= 0, got {per_task}")
+    rng = np.random.default_rng([seed, 0x5EF])
+    out = []
+    for t in tasks:
+        steps = 60 if t == "outline" else 120
+        for k in range(per_task):
+            out.append(Case(case_id=f"reference-{t}-{k}", task=TASKS[t], slice_index=int(rng.integers(0, SLICES)),
+                            actions=_speeds(rng, steps), seed=int(rng.integers(0, 2 ** 31 - 1)), category="reference",
+                            effects=(), truth=Truth()))
+    return out
+
+
+def write_references(refs: list[Case], folder: str | os.PathLike) -> dict[str, list[str]]:
+    """Print the reference prints into `folder` (CASE_ID.mcap, replacing an earlier run's);
+    returns {task: [paths]}."""
+    os.makedirs(folder, exist_ok=True)
+    printers: dict[str, BlindPrinter] = {}
+    out: dict[str, list[str]] = {}
+    for case in refs:
+        pr = printers.setdefault(case.task, BlindPrinter(case.task))
+        path = os.path.join(os.fspath(folder), f"{case.case_id}.mcap")
+        pr.write(path, slice_index=case.slice_index, actions=case.actions, truth=case.truth, seed=case.seed,
+                 overwrite=True, case=case.case_id)
+        out.setdefault(case.task, []).append(path)
+    return out
+
+
 def _digest(answer: dict[str, Any], salt: str) -> str:
     return hashlib.sha256((salt + json.dumps(answer, sort_keys=True)).encode()).hexdigest()
 
