@@ -162,7 +162,7 @@ def test_the_small_blind_benchmark(tmp_path, capsys):
     discovery, the gain named and fitted, the vignetting not named."""
     from diwbench.cli import main
 
-    assert main(["bench", "mismatch", "--cases", "quick", "--out", str(tmp_path / "b"), "--no-progress",
+    assert main(["bench", "mismatch", "--cases", "quick", "--references", "0", "--out", str(tmp_path / "b"), "--no-progress",
                  "--json", str(tmp_path / "score.json")]) == 0
     s = json.loads((tmp_path / "score.json").read_text())
     assert s["cases"] == 3 and s["null"]["false_discoveries"] == 0 and s["outside"]["named"] == 0
@@ -171,13 +171,13 @@ def test_the_small_blind_benchmark(tmp_path, capsys):
     assert params and all(p["within_tolerance"] or p["inside_interval"] for p in params), params
     assert set(s["confusion"]) == {"none", "flow_gain", "outside"}
     # --resume keeps what was done: no case is run again
-    assert main(["bench", "mismatch", "--cases", "quick", "--out", str(tmp_path / "b"), "--no-progress", "--resume",
+    assert main(["bench", "mismatch", "--cases", "quick", "--references", "0", "--out", str(tmp_path / "b"), "--no-progress", "--resume",
                  "--json", str(tmp_path / "again.json")]) == 0
     again = json.loads((tmp_path / "again.json").read_text())
     assert [c["verdict"] for c in again["per_case"]] == [c["verdict"] for c in s["per_case"]]
     assert again["generation_s"] < 1.0
     # ... and does not mix in results of other tool options: refused, naming the stamp
     capsys.readouterr()
-    assert main(["bench", "mismatch", "--cases", "quick", "--out", str(tmp_path / "b"), "--no-progress", "--resume",
+    assert main(["bench", "mismatch", "--cases", "quick", "--references", "0", "--out", str(tmp_path / "b"), "--no-progress", "--resume",
                  "--floor-factor", "2"]) == 2
     assert "tool options" in capsys.readouterr().err

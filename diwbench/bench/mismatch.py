@@ -23,6 +23,9 @@ from diwbench.bench.common import device_info
 
 SEED = 2026
 """The benchmark's seed (the blind printer's calibration used other prints: BeadLaw)."""
+REFERENCES = 3
+"""Reference prints per task: nominal prints of the same printer and ink (other slices and
+speeds), the prints a user makes the same day and gives the tool as `--reference`."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,9 +40,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--floor-factor", type=float, default=None,
                         help="the tool's --floor-factor (default: by the logs' source, a printer's)")
     parser.add_argument("--pairs", type=int, default=None, help="the tool's --pairs (default: the tool's)")
-    parser.add_argument("--references", type=int, default=0, metavar="N",
+    parser.add_argument("--references", type=int, default=REFERENCES, metavar="N",
                         help="print N nominal reference prints per task (other slices and speeds) and give them to the "
-                             "tool as the printer's reference (its --reference); 0: none (default)")
+                             f"tool as the printer's reference (its --reference; default {REFERENCES}); 0: none, the "
+                             "tool against the bare simulator")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
