@@ -70,7 +70,7 @@ def explain_mismatch(logs, *, env=None, effects=None, pairs: int = PAIRS, iterat
         ref = reference_lib.check_reference(reference, str(logs[0].metadata.get("task")))
         if floor_factor is None:
             floor_factor = ref["floor_factor"]
-    base = dict(ref["effects"]) if ref is not None else {}
+    ref_effects = dict(ref["effects"]) if ref is not None else {}
     if floor_factor is None:
         floor_factor = choose_lib.floor_factor_for(log.source for log in logs)
     if int(chance) < 2 or int(iterations) < 0 or int(window) < 1 or int(pairs) < 0 or not floor_factor > 0:
@@ -79,15 +79,15 @@ def explain_mismatch(logs, *, env=None, effects=None, pairs: int = PAIRS, iterat
     names = effect_names(effects)
     env, recs = prepare(logs, env)
     n = len(recs)
-    rp = Replayer(env, recs, batch, base=base)
+    rp = Replayer(env, recs, batch, base=ref_effects)
     rows = Rows.of(recs, N_BLOCKS ** 2, window)
     stage = ["replaying"]
 
     def run(cols):
         return rp.run(cols, on_call=(lambda k: on_progress(stage[0], k)) if on_progress else None)
 
-    physics = [Model((nm,), base) for nm in names if not LIBRARY[nm].rendered]
-    camera = [Model((nm,), base) for nm in names if LIBRARY[nm].rendered]
+    physics = [Model((nm,), ref_effects) for nm in names if not LIBRARY[nm].rendered]
+    camera = [Model((nm,), ref_effects) for nm in names if LIBRARY[nm].rendered]
     # 1. nominal, chance and probes, in one batch
     nominal_cols = [Column.of(i) for i in range(n)]
     chance_cols = [[Column.of(i, chance=j) for i in range(n)] for j in range(1, chance)]
@@ -167,7 +167,7 @@ def explain_mismatch(logs, *, env=None, effects=None, pairs: int = PAIRS, iterat
             named = choose_lib.pick(cands, sd)
     result["candidates"] = sorted(cands, key=lambda c: c["heldout"])
     if named is not None:
-        result.update(verdict="named", named=list(named["names"]), model=_model_summary(named, base))
+        result.update(verdict="named", named=list(named["names"]), model=_model_summary(named, ref_effects))
     else:
         result["verdict"] = "unexplained"
         best = result["candidates"][0] if result["candidates"] else None
