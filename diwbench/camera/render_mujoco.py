@@ -59,7 +59,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from diwbench.camera.source import CameraError
-from diwbench.camera.virtual_bed import BedTexture, Pattern, check_heights
+from diwbench.camera.virtual_bed import BedRendererParts, BedTexture, Pattern, check_heights
 from diwbench.camera.virtual_lens import LensAndSensor, pinhole_camera
 
 BACKENDS = ("egl", "osmesa")
@@ -287,7 +287,7 @@ def _shut(state: dict) -> None:
     pool.shutdown(wait=True)
 
 
-class MujocoRenderer:
+class MujocoRenderer(BedRendererParts):
     """The virtual camera rendered by MuJoCo (module docstring); the interface of
     `ProjectionRenderer`. GLBackendError where no OpenGL backend can make a context."""
 
@@ -310,20 +310,6 @@ class MujocoRenderer:
         self._lock = threading.Lock()
         self._shown: tuple | None = None  # the heights and sheet last uploaded
         self._finalizer = weakref.finalize(self, _shut, self._state)
-
-    @property
-    def bed_to_image(self) -> np.ndarray:
-        """(3, 3) bed mm (z = 0) -> undistorted pixels."""
-        return self.camera.bed_to_image
-
-    def intrinsics(self) -> tuple[np.ndarray, np.ndarray]:
-        """(camera matrix (3, 3), distortion coefficients (5,)), exactly."""
-        return self.camera.K.copy(), self.camera.dist.copy()
-
-    def pattern(self, board, sheet_margin_mm: float | None = None) -> Pattern:
-        """The texture of `board` laid on the bed where it says, on a white sheet
-        `sheet_margin_mm` wide around it (default: half a square)."""
-        return self.bed.pattern(board, sheet_margin_mm)
 
     def _hfield(self, h: np.ndarray) -> np.ndarray:
         """The heights (R, R) mm sampled at the hfield's grid points, (nrow, ncol) float32 mm."""
@@ -385,9 +371,3 @@ class MujocoRenderer:
         with self._lock:
             _shut(self._state)
             self._shown = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()

@@ -50,7 +50,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from diwbench.camera.source import CameraError, Frame
-from diwbench.camera.virtual_bed import BedTexture, Pattern
+from diwbench.camera.virtual_bed import BedRendererParts, BedTexture, Pattern
 from diwbench.camera.virtual_lens import OUTSIDE_GREY, LensAndSensor, pinhole_camera
 
 
@@ -124,7 +124,7 @@ class BedRenderer(Protocol):
     def close(self) -> None: ...
 
 
-class ProjectionRenderer:
+class ProjectionRenderer(BedRendererParts):
     """The OpenCV projection of the shaded heightfield (module docstring). `camera` its pinhole
     geometry, `bed` the bed's texture, `lens` the lens and sensor."""
 
@@ -141,20 +141,6 @@ class ProjectionRenderer:
         S = np.diag([ss, ss, 1.0])
         S[0, 2] = S[1, 2] = 0.5 * (ss - 1)
         self._tex_to_big = S @ self.camera.bed_to_image @ np.linalg.inv(self.bed.bed_to_tex)
-
-    @property
-    def bed_to_image(self) -> np.ndarray:
-        """(3, 3) bed mm (z = 0) -> undistorted pixels."""
-        return self.camera.bed_to_image
-
-    def intrinsics(self) -> tuple[np.ndarray, np.ndarray]:
-        """(camera matrix (3, 3), distortion coefficients (5,)), exactly."""
-        return self.camera.K.copy(), self.camera.dist.copy()
-
-    def pattern(self, board, sheet_margin_mm: float | None = None) -> Pattern:
-        """The texture of `board` laid on the bed where it says, on a white sheet
-        `sheet_margin_mm` wide around it (default: half a square)."""
-        return self.bed.pattern(board, sheet_margin_mm)
 
     def render(self, height_mm: np.ndarray, pattern: Pattern | None = None) -> np.ndarray:
         import cv2
@@ -175,14 +161,6 @@ class ProjectionRenderer:
         img = cv2.resize(big, (s.width, s.height), interpolation=cv2.INTER_AREA) if s.supersample > 1 else big
         return self.lens.apply(img)
 
-    def close(self) -> None:
-        pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 RENDERERS = ("auto", "mujoco", "projection")

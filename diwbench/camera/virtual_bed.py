@@ -126,3 +126,35 @@ class BedTexture:
         import cv2
 
         return cv2.exp(heights_tex[..., None] * (-np.asarray(self.s.ink_absorption_per_mm, np.float32))[None, None, :])
+
+
+class BedRendererParts:
+    """What every renderer of the virtual camera shares: its pinhole camera (`camera`), the bed's
+    texture (`bed`) and the lens and sensor (`lens`), set by the renderer; the camera-to-bed
+    mapping, the intrinsics and the board's pattern come from them, the same for every renderer."""
+
+    camera: PinholeCamera
+    bed: BedTexture
+
+    @property
+    def bed_to_image(self) -> np.ndarray:
+        """(3, 3) bed mm (z = 0) -> undistorted pixels."""
+        return self.camera.bed_to_image
+
+    def intrinsics(self) -> tuple[np.ndarray, np.ndarray]:
+        """(camera matrix (3, 3), distortion coefficients (5,)), exactly."""
+        return self.camera.K.copy(), self.camera.dist.copy()
+
+    def pattern(self, board, sheet_margin_mm: float | None = None) -> Pattern:
+        """The texture of `board` laid on the bed where it says, on a white sheet
+        `sheet_margin_mm` wide around it (default: half a square)."""
+        return self.bed.pattern(board, sheet_margin_mm)
+
+    def close(self) -> None:
+        """Free what the renderer holds (nothing, unless it says otherwise)."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
