@@ -6,9 +6,11 @@ printer model (`diwbench.mismatch.blind`): the confusion table, parameter errors
 
 Three steps, each kept on disk so that a run cut short goes on where it stopped (--resume):
 the cases are drawn from --seed and printed into OUT/logs, their answers written apart to
-OUT/sealed/answers.json and sealed by hashes beside the logs; the tool runs on each log of
-OUT/logs (it is given nothing else) and its summary goes to OUT/results/CASE.json; then, and
-only then, the scorer opens the answers, checks them against their seals, and scores.
+OUT/sealed/answers.json and sealed by hashes beside the logs, and --references nominal prints
+per task into OUT/reference (calibrated once per task: OUT/reference/TASK.json); the tool runs
+on each log of OUT/logs (it is given nothing else but its task's reference prints) and its
+summary goes to OUT/results/CASE.json; then, and only then, the scorer opens the answers,
+checks them against their seals, and scores.
 """
 
 from __future__ import annotations
@@ -85,7 +87,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             with open(stamp_path, "w") as f:
                 json.dump(stamp, f)
         t_gen = time.perf_counter() - t_gen
-        references = _references(args, bar, fresh, tool_options) if args.references else {}
+        references = _references(args, bar, fresh) if args.references else {}
         os.makedirs(results_dir, exist_ok=True)
         only = None if args.only is None else set(args.only.split(","))
         todo = [c.case_id for c in cases if only is None or c.case_id in only]
@@ -121,7 +123,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
-def _references(args, bar, fresh: bool, tool_options) -> dict[str, dict[str, Any]]:
+def _references(args, bar, fresh: bool) -> dict[str, dict[str, Any]]:
     """{task: the printer's reference (`diwbench.mismatch.reference.calibrate`)}: the reference
     prints printed (unless resumed) into OUT/reference and calibrated once per task, kept in
     OUT/reference/TASK.json."""
