@@ -153,6 +153,26 @@ def test_the_scorer_counts_what_it_should():
     assert s["outside"]["named"] == 1 and not s["targets_met"]["outside_never_named"]
     assert s["confusion"]["outside"] == {"flow_drift": 1} and s["confusion"]["ooze + pressure_lag"] == {"pressure_lag": 1}
     assert s["wall_s"]["total"] == 10.0
+    assert s["errors"]["count"] == 0 and s["targets_met"]["no_errors"]
+
+
+def test_a_case_the_tool_failed_on_is_counted_and_shown(tmp_path, capsys):
+    """A case whose run raised is an error, counted and named in the score and its tables (no
+    target is met by a run that did not happen: parameters of no right name are not 'met')."""
+    from diwbench.mismatch.blind.score import main, score, to_markdown
+
+    answers = {"c0": {"category": "null", "effects": [], "params": {}, "outside": {}, "task": "Outline-Tiny-v0"},
+               "c1": {"category": "single", "effects": ["flow_gain"], "params": {"flow_gain": 1.3}, "outside": {},
+                      "task": "Infill-Tiny-v0"}}
+    s = score(answers, {"c0": {"verdict": "none", "named": [], "wall_s": 1.0}, "c1": {"error": "TypeError: boom"}})
+    assert s["errors"] == {"count": 1, "cases": ["c1"]} and not s["targets_met"]["no_errors"]
+    assert s["per_case"][1]["verdict"] == "error" and not s["targets_met"]["parameters"]
+    md = to_markdown(s)
+    assert "| every case run | 1 failed: c1 | no |" in md and "| c1 | infill | flow_gain | error |  |  |" in md
+    (tmp_path / "score.json").write_text(json.dumps(s))
+    assert main([str(tmp_path / "score.json")]) == 0 and "| truth \\ verdict | none | error |" in capsys.readouterr().out
+    (tmp_path / "bad.json").write_text("{}")
+    assert main([str(tmp_path / "bad.json")]) == 2 and "not a score" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -83,8 +83,10 @@ def score(answers: dict[str, dict[str, Any]], results: dict[str, dict[str, Any]]
     params = [p for e in library if e.get("params") for p in e["params"]]
     rate = (sum(bool(e["right"]) for e in library) / len(library)) if library else None
     walls = [e["wall_s"] for e in cases if e["wall_s"] is not None]
+    errors = [e["case"] for e in cases if e["verdict"] == "error"]
     return {
         "cases": len(cases),
+        "errors": {"count": len(errors), "cases": errors},
         "null": {"cases": len(by["null"]), "false_discoveries": sum(e["verdict"] not in ("none", "unexplained", "error")
                                                                     for e in by["null"]),
                  "unexplained": sum(e["verdict"] == "unexplained" for e in by["null"])},
@@ -103,11 +105,69 @@ def score(answers: dict[str, dict[str, Any]], results: dict[str, dict[str, Any]]
         "targets_met": {
             "no_false_discovery": all(e["verdict"] in ("none", "unexplained") for e in by["null"]),
             "right_name_rate": rate is not None and rate >= TARGET_RIGHT_NAME,
-            "parameters": all(p["within_tolerance"] or p["inside_interval"] for p in params),
+            "parameters": bool(params) and all(p["within_tolerance"] or p["inside_interval"] for p in params),
             "outside_never_named": all(e["verdict"] in ("unexplained", "none") for e in by["outside"]),
+            "no_errors": not errors,
         },
         "confusion": confusion,
         "wall_s": {"total": float(sum(walls)) if walls else None, "median": float(np.median(walls)) if walls else None,
                    "max": float(max(walls)) if walls else None},
         "per_case": cases,
     }
+
+
+def to_markdown(s: dict[str, Any]) -> str:
+    """A score (`score`, or the benchmark's JSON) as markdown: the targets, the confusion table
+    (rows: the truth; columns: the verdict) and the cases."""
+    lib, par, out, nul = s["library"], s["parameters"], s["outside"], s["null"]
+    met = s["targets_met"]
+    yes = {True: "yes", False: "no"}
+    lines = ["| target | result | met |", "| --- | --- | --- |",
+             f"| no false discovery on the {nul['cases']} cases without an effect | "
+             f"{nul['cases'] - nul['false_discoveries']} of {nul['cases']} not named | {yes[met['no_false_discovery']]} |",
+             f"| the right name on {100 * lib['target_rate']:.0f}% of the {lib['cases']} library cases | "
+             f"{lib['right_name']} of {lib['cases']} ({100 * (lib['right_rate'] or 0):.0f}%): {lib['singles_right']} of "
+             f"{lib['singles']} single effects, {lib['pairs_right']} of {lib['pairs']} pairs | {yes[met['right_name_rate']]} |",
+             f"| parameters within {100 * par['tolerance']:.0f}% of the effect's size, or inside the interval | "
+             f"{par['either']} of {par['count']} ({par['within_tolerance']} within, {par['inside_interval']} inside) | "
+             f"{yes[met['parameters']]} |",
+             f"| effects outside the library never named | {out['cases'] - out['named']} of {out['cases']} not named "
+             f"({out['unexplained']} unexplained) | {yes[met['outside_never_named']]} |"]
+    if s.get("errors", {}).get("count"):
+        lines.append(f"| every case run | {s['errors']['count']} failed: {', '.join(s['errors']['cases'])} | no |")
+    verdicts = sorted({v for row in s["confusion"].values() for v in row}, key=lambda v: (v not in ("none", "unexplained"),
+                                                                                         v != "none", v))
+    truths = sorted(s["confusion"], key=lambda t: (t == "outside", t != "none", "+" in t, t))
+    lines += ["", "| truth \\ verdict | " + " | ".join(verdicts) + " |", "| --- |" + " --- |" * len(verdicts)]
+    lines += [f"| {t} | " + " | ".join(str(s["confusion"][t].get(v, "")) for v in verdicts) + " |" for t in truths]
+    lines += ["", "| case | task | truth | verdict | fitted ± 95% (true) | wall (s) |", "| --- | --- | --- | --- | --- | --- |"]
+    for c in s["per_case"]:
+        fitted = "; ".join(f"{p['param']} {p['fitted']:.3g} ± {p['ci']:.2g} ({p['true']:.3g})" if p.get("ci") is not None
+                           else f"{p['param']} {p['fitted']:.3g} ({p['true']:.3g})" for p in c.get("params") or [])
+        wall = "" if c.get("wall_s") is None else f"{c['wall_s']:.0f}"
+        task = "outline" if str(c["task"]).startswith("Outline") else "infill"
+        lines.append(f"| {c['case']} | {task} | {c['truth']} | {c['verdict']} | {fitted} | {wall} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """python -m diwbench.mismatch.blind.score SCORE.json: the benchmark's tables as markdown."""
+    import argparse
+    import json
+    import sys
+
+    parser = argparse.ArgumentParser(prog="python -m diwbench.mismatch.blind.score", description=main.__doc__)
+    parser.add_argument("score", help="the JSON of `diwbench bench mismatch --json`")
+    args = parser.parse_args(argv)
+    try:
+        with open(args.score) as f:
+            data = json.load(f)
+        sys.stdout.write(to_markdown(data))
+    except (OSError, ValueError, KeyError) as err:
+        print(f"{args.score}: not a score of `diwbench bench mismatch` ({type(err).__name__}: {err})", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
