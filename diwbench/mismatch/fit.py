@@ -138,10 +138,10 @@ class Model:
         probe = np.asarray(self._spec("probe"), np.float64)
         if not any(p in self.base for p in self.params):
             return probe
-        moved = self.to_theta(self.to_u(self.off) + self.to_u(probe) - self.to_u(lib_off))
+        u0, step = self.to_u(self.off), self.to_u(probe) - self.to_u(lib_off)
+        moved = self.to_theta(u0 + step)
         lo, hi = self.bounds
-        flipped = self.to_theta(self.to_u(self.off) - (self.to_u(probe) - self.to_u(lib_off)))
-        return np.where((moved > hi) | (moved < lo), flipped, moved)
+        return np.where((moved > hi) | (moved < lo), self.to_theta(u0 - step), moved)
 
     # fitted coordinates u: the parameter, or its logarithm (`Effect.log`)
     def to_u(self, theta) -> np.ndarray:

@@ -163,8 +163,7 @@ def fitted_task(result: dict[str, Any], task_id: str | None = None) -> tuple[str
     ref = result.get("reference") or {}
     effects.update({k: round(float(v), 6) for k, v in (ref.get("effects") or {}).items()})  # the printer's own
     if result["verdict"] == "named":
-        m = result["model"]
-        effects.update({k: round(float(v), 6) for k, v in (m.get("task_effects") or m["params"]).items()})
+        effects.update({k: round(float(v), 6) for k, v in result["model"]["task_effects"].items()})
     spec = {"description": f"{base} with the physics `diwbench mismatch` fitted"
                           + (f" ({result['model']['label']})" if result["verdict"] == "named" else " (none named)"),
             "base": base, **overrides, "effects": effects}

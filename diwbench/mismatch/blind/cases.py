@@ -179,18 +179,27 @@ def draw_references(seed: int = 2026, per_task: int = 3, tasks=("outline", "infi
     return out
 
 
+def _print_case(printers: dict[str, BlindPrinter], case: Case, folder: str) -> str:
+    """Print `case` into folder/CASE_ID.mcap (replacing an earlier run's: the benchmark's own
+    outputs are printed anew), with one printer per task made once (`printers` keeps them);
+    returns the path."""
+    if case.task not in printers:
+        printers[case.task] = BlindPrinter(case.task)
+    path = os.path.join(folder, f"{case.case_id}.mcap")
+    printers[case.task].write(path, slice_index=case.slice_index, actions=case.actions, truth=case.truth,
+                              seed=case.seed, overwrite=True, case=case.case_id)
+    return path
+
+
 def write_references(refs: list[Case], folder: str | os.PathLike) -> dict[str, list[str]]:
     """Print the reference prints into `folder` (CASE_ID.mcap, replacing an earlier run's);
     returns {task: [paths]}."""
+    folder = os.fspath(folder)
     os.makedirs(folder, exist_ok=True)
     printers: dict[str, BlindPrinter] = {}
     out: dict[str, list[str]] = {}
     for case in refs:
-        pr = printers.setdefault(case.task, BlindPrinter(case.task))
-        path = os.path.join(os.fspath(folder), f"{case.case_id}.mcap")
-        pr.write(path, slice_index=case.slice_index, actions=case.actions, truth=case.truth, seed=case.seed,
-                 overwrite=True, case=case.case_id)
-        out.setdefault(case.task, []).append(path)
+        out.setdefault(case.task, []).append(_print_case(printers, case, folder))
     return out
 
 
@@ -211,10 +220,7 @@ def write_cases(cases: list[Case], logs_dir: str | os.PathLike, answers_path: st
     printers: dict[str, BlindPrinter] = {}
     answers, seals, paths = {}, {}, []
     for i, case in enumerate(cases):
-        pr = printers.setdefault(case.task, BlindPrinter(case.task))
-        path = os.path.join(logs_dir, f"{case.case_id}.mcap")
-        pr.write(path, slice_index=case.slice_index, actions=case.actions, truth=case.truth, seed=case.seed,
-                 overwrite=True, case=case.case_id)  # the benchmark's own outputs: a fresh run prints them anew
+        path = _print_case(printers, case, logs_dir)
         salt = secrets.token_hex(16)
         answer = case.answer()
         answers[case.case_id] = {"salt": salt, "answer": answer}
