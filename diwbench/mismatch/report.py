@@ -163,7 +163,8 @@ def fitted_task(result: dict[str, Any], task_id: str | None = None) -> tuple[str
     ref = result.get("reference") or {}
     effects.update({k: round(float(v), 6) for k, v in (ref.get("effects") or {}).items()})  # the printer's own
     if result["verdict"] == "named":
-        effects.update({k: round(float(v), 6) for k, v in result["model"]["task_effects"].items()})
+        m = result["model"]  # a summary without task_effects (written before it existed) holds them as params
+        effects.update({k: round(float(v), 6) for k, v in (m.get("task_effects") or m["params"]).items()})
     spec = {"description": f"{base} with the physics `diwbench mismatch` fitted"
                           + (f" ({result['model']['label']})" if result["verdict"] == "named" else " (none named)"),
             "base": base, **overrides, "effects": effects}
